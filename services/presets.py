@@ -1,0 +1,303 @@
+"""Declarative comparison presets: the pydantic model, the built-ins, and their resolution.
+
+A preset is a JSON document. It may ``extend`` a built-in preset and override single keys; the
+result is validated against :class:`Preset`, which rejects unknown keys by name. Resolution
+order: built-in base <- user preset <- overrides (``--set`` on the CLI, ``overrides`` in a job).
+
+The key names below are a public contract (integrators store them in their MES and night jobs):
+keep them, add beside them.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import PresetError
+
+PRESET_VERSION = 1
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class Sampling(_Section):
+    count: int | None = Field(200_000, ge=1, description="Samples per surface.")
+    density: float | None = Field(
+        None, gt=0, description="Samples per unit area; the alternative to count (set count to null)."
+    )
+    seed: int = Field(0, ge=0, description="Random seed; same inputs + preset give the same numbers.")
+    include_vertices: bool = Field(False, description="Also use every vertex that a face uses as a sample.")
+
+    @model_validator(mode="after")
+    def _count_or_density(self) -> Sampling:
+        if (self.count is None) == (self.density is None):
+            raise ValueError("set exactly one of sampling.count and sampling.density (the other to null)")
+        return self
+
+
+class Distance(_Section):
+    mode: Literal["surface", "samples"] = Field(
+        "surface",
+        description="surface: exact distance to the other surface's triangles; "
+        "samples: nearest of the other surface's samples (kd-tree, the ABSTAND paper's method).",
+    )
+    metric: Literal["euclidean", "maximum", "sum"] = Field(
+        "euclidean", description="Point metric; maximum (Chebyshev) and sum (Manhattan) need mode=samples."
+    )
+    signed: bool = Field(False, description="Positive outside the other surface, negative inside.")
+    cone_angle: float | None = Field(
+        None, gt=0, lt=90, description="Half-angle (degrees) of the double cone around each sample's normal."
+    )
+    lower_bound: float | None = Field(None, ge=0, description="Exclude |distance| below this (counted).")
+    upper_bound: float | None = Field(None, gt=0, description="Exclude |distance| above this (counted).")
+    bounds_unit: Literal["absolute", "diagonal"] = Field(
+        "absolute", description="Bounds in the input's units, or as a fraction of the reference's bbox diagonal."
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Distance:
+        if self.metric != "euclidean" and self.mode != "samples":
+            raise ValueError(f"distance.metric={self.metric!r} needs distance.mode='samples'")
+        if self.lower_bound is not None and self.upper_bound is not None and self.lower_bound >= self.upper_bound:
+            raise ValueError("distance.lower_bound must be below distance.upper_bound")
+        return self
+
+
+class Statistics(_Section):
+    percentiles: list[float] = Field(
+        default_factory=list, description="Extra percentiles (0..100) to report beside p50/p75/p90."
+    )
+
+    @field_validator("percentiles")
+    @classmethod
+    def _in_range(cls, values: list[float]) -> list[float]:
+        for value in values:
+            if not 0 <= value <= 100:
+                raise ValueError(f"percentile {value} is outside 0..100")
+        return sorted(set(values))
+
+
+class Histogram(_Section):
+    bins: int = Field(32, ge=1, le=10_000)
+    range: tuple[float, float] | None = Field(None, description="[low, high]; null = automatic.")
+    signed: bool | None = Field(None, description="Bin signed distances; null = follow distance.signed.")
+
+    @field_validator("range")
+    @classmethod
+    def _ordered(cls, value):
+        if value is not None and not value[0] < value[1]:
+            raise ValueError("histogram.range must be [low, high] with low < high")
+        return value
+
+
+class Tolerance(_Section):
+    lower: float = Field(description="Lowest allowed signed deviation (usually negative).")
+    upper: float = Field(description="Highest allowed signed deviation.")
+    min_share: float = Field(1.0, ge=0, le=1, description="Share of samples that must be in tolerance to pass.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Tolerance:
+        if not self.lower < self.upper:
+            raise ValueError("tolerance.lower must be below tolerance.upper")
+        return self
+
+
+# --- visual sections (owned by the picture: services/visual, services/export) -------------------------
+
+
+class Color(_Section):
+    map: str = Field("fire", description="Colour map of the colour-coded surface (a colorcet/matplotlib name).")
+    glyph_map: str | None = Field(None, description="Colour map of the glyphs; null = same as map.")
+    neutral_map: str = Field("gray", description="Map for neutral context geometry.")
+    range: Literal["auto", "symmetric"] | tuple[float, float] = Field("auto")
+    steps: int = Field(16, ge=2, le=256, description="Number of discrete colour steps (one material each).")
+
+
+class Transparency(_Section):
+    mode: Literal["alpha", "wireframe", "none"] = "alpha"
+    reference_alpha: float = Field(0.15, ge=0, le=1, description="Opacity of neutral reference context.")
+    by_signed_distance: bool = Field(False, description="Inside opaque, outside transparent (symmetric).")
+    levels: int = Field(4, ge=1, le=32, description="Number of distinct transparency values.")
+
+
+class Glyphs(_Section):
+    count: int = Field(0, ge=0, description="Distance glyphs per direction; 0 = none.")
+    shape: Literal["cylinder", "prism"] = "cylinder"
+    sides: int = Field(8, ge=3, le=64)
+    radius: float | None = Field(None, gt=0, description="Glyph radius; null = automatic from the scene size.")
+
+
+class Legend(_Section):
+    title: str = "Distance"
+    units: str = ""
+    ticks: int = Field(5, ge=2, le=20, description="Approximate number of round tick values.")
+
+
+class Export(_Section):
+    formats: list[Literal["obj", "ply", "glb", "png", "histogram"]] = Field(default_factory=list)
+    polygon_budget: int = Field(2_000_000, ge=1000, description="Faces in the whole OBJ scene at most.")
+
+
+class Preset(_Section):
+    """A fully resolved comparison preset."""
+
+    version: Literal[1] = PRESET_VERSION
+    name: str = "custom"
+    description: str = ""
+    scenario: Literal["asymmetric", "symmetric"] = "asymmetric"
+    sampling: Sampling = Field(default_factory=Sampling)
+    distance: Distance = Field(default_factory=Distance)
+    directions: Literal["actual_to_reference", "both"] = "actual_to_reference"
+    statistics: Statistics = Field(default_factory=Statistics)
+    histogram: Histogram = Field(default_factory=Histogram)
+    tolerance: Tolerance | None = None
+    color: Color = Field(default_factory=Color)
+    transparency: Transparency = Field(default_factory=Transparency)
+    glyphs: Glyphs = Field(default_factory=Glyphs)
+    legend: Legend = Field(default_factory=Legend)
+    export: Export = Field(default_factory=Export)
+
+
+BUILTIN_DIR = Path(__file__).with_name("presets")
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in presets, sorted."""
+    return sorted(path.stem for path in BUILTIN_DIR.glob("*.json"))
+
+
+def _builtin_document(name: str) -> dict:
+    path = BUILTIN_DIR / f"{name}.json"
+    if not path.is_file():
+        raise PresetError(f"unknown preset {name!r}; built-in presets: {', '.join(builtin_names())}")
+    return json.loads(path.read_text())
+
+
+def deep_merge(base: dict, override: dict) -> dict:
+    """Return ``base`` with ``override`` merged in; nested objects merge, everything else replaces."""
+    merged = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def _expand(document: dict, seen: tuple[str, ...] = ()) -> dict:
+    """Follow ``extends`` chains down to a plain document without ``extends``."""
+    document = dict(document)
+    parent = document.pop("extends", None)
+    if parent is None:
+        return document
+    if not isinstance(parent, str):
+        raise PresetError("extends: must be the name of a built-in preset", [{"loc": "extends", "msg": "not a name"}])
+    if parent in seen:
+        raise PresetError(f"extends: preset {parent!r} extends itself")
+    base = _expand(_builtin_document(parent), seen + (parent,))
+    base.pop("name", None)
+    base.pop("description", None)
+    return deep_merge(base, document)
+
+
+def validate(document: dict) -> Preset:
+    """Validate a document without ``extends``; raise :class:`PresetError` naming every bad key."""
+    try:
+        return Preset.model_validate(document)
+    except ValidationError as exc:
+        errors = [
+            {"loc": ".".join(str(part) for part in err["loc"]) or "(root)", "msg": _message(err)}
+            for err in exc.errors()
+        ]
+        text = "; ".join(f"{e['loc']}: {e['msg']}" for e in errors)
+        raise PresetError(f"invalid preset: {text}", errors) from None
+
+
+def _message(err: dict) -> str:
+    if err["type"] == "extra_forbidden":
+        return "unknown key"
+    return err["msg"].removeprefix("Value error, ")
+
+
+def resolve(preset: str | dict | None = None, overrides: dict | None = None) -> Preset:
+    """Resolve a preset to a validated :class:`Preset`.
+
+    Parameters
+    ----------
+    preset
+        A built-in name, a path to a JSON file, a preset document (a dict, which may ``extends`` a
+        built-in), or None for ``asymmetric``.
+    overrides
+        A nested dict shaped like a preset, merged last.
+    """
+    if preset is None:
+        preset = "asymmetric"
+    if isinstance(preset, str):
+        if preset in builtin_names():
+            document = {"extends": preset, "name": preset}
+            document.update({"description": _builtin_document(preset).get("description", "")})
+        else:
+            document = load_file(preset)
+    elif isinstance(preset, dict):
+        document = preset
+    else:
+        raise PresetError(f"a preset is a name, a file or an object, not {type(preset).__name__}")
+    if "version" in document and document["version"] != PRESET_VERSION:
+        raise PresetError(f"version: preset version {document['version']!r} is not supported (use {PRESET_VERSION})")
+    expanded = _expand(document)
+    if overrides:
+        expanded = deep_merge(expanded, overrides)
+    return validate(expanded)
+
+
+def load_file(path: str | Path) -> dict:
+    """Read a preset document from a JSON file."""
+    path = Path(path)
+    if not path.is_file():
+        raise PresetError(f"{path}: no such preset file, and not a built-in preset ({', '.join(builtin_names())})")
+    try:
+        document = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PresetError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(document, dict):
+        raise PresetError(f"{path}: a preset is a JSON object")
+    return document
+
+
+def parse_set(assignments: list[str]) -> dict:
+    """Turn ``["sampling.count=1000", "distance.signed=true"]`` into a nested overrides dict.
+
+    A value is read as JSON where it parses (numbers, true/false, null, lists), else as a string.
+    """
+    overrides: dict[str, Any] = {}
+    for assignment in assignments:
+        key, sep, raw = assignment.partition("=")
+        if not sep or not key.strip():
+            raise PresetError(f"--set {assignment!r}: expected KEY=VALUE, e.g. sampling.count=100000")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = overrides
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise PresetError(f"--set {assignment!r}: {part} is set both as a value and as a section")
+        node[parts[-1]] = value
+    return overrides
+
+
+def json_schema() -> dict:
+    """The published JSON Schema of a resolved preset (``extends`` allowed at the top)."""
+    schema = Preset.model_json_schema()
+    schema["properties"]["extends"] = {"type": "string", "enum": builtin_names(), "description": "Built-in base."}
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "Abstand preset"
+    return schema

@@ -1,0 +1,158 @@
+"""Set distances and histograms from per-sample distances.
+
+The six functions of Dubuisson and Jain over the directed distances d(x, Y), x in X:
+d1 = min, d2 = median, d3 = 75th percentile, d4 = 90th percentile, d5 = max (the directed Hausdorff
+distance), d6 = mean. Both ways, Di(X, Y) = max(di(X, Y), di(Y, X)); D5 is the Hausdorff distance.
+
+Percentiles are order statistics without interpolation between samples ("lower" ranked value, as
+Dubuisson and Jain define the K-th ranked distance), so every reported figure is a distance that
+some sample actually has.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .presets import Histogram, Tolerance
+from .results import KEPT, STATUS_NAMES
+
+SET_FUNCTIONS = ("min", "p50", "p75", "p90", "max", "mean")
+
+
+def _ranked(sorted_values: np.ndarray, percent: float) -> float:
+    """The ``percent``-th ranked value of an ascending array (nearest rank, no interpolation)."""
+    rank = max(1, math.ceil(percent / 100.0 * len(sorted_values)))
+    return float(sorted_values[rank - 1])
+
+
+def _nan_if_empty(keys) -> dict:
+    return {key: None for key in keys}
+
+
+def histogram(values: np.ndarray, settings: Histogram, *, signed: bool) -> dict:
+    """Histogram of ``values`` (already signed or unsigned, as the caller wants them binned).
+
+    Returns ``{"edges": [bins + 1], "counts": [bins], "signed": bool, "outside_range": n}``; with an
+    automatic range the range covers every value (symmetric about zero when signed).
+    """
+    if settings.range is not None:
+        low, high = settings.range
+    elif len(values) == 0:
+        low, high = (-1.0, 1.0) if signed else (0.0, 1.0)
+    elif signed:
+        extent = float(np.max(np.abs(values))) or 1.0
+        low, high = -extent, extent
+    else:
+        low, high = 0.0, float(values.max()) or 1.0
+    counts, edges = np.histogram(values, bins=settings.bins, range=(low, high))
+    outside = int(len(values) - counts.sum())
+    return {"edges": edges.tolist(), "counts": counts.tolist(), "signed": signed, "outside_range": outside}
+
+
+def direction_statistics(
+    distance: np.ndarray,
+    status: np.ndarray,
+    *,
+    signed: bool,
+    percentiles: list[float],
+    histogram_settings: Histogram,
+) -> dict:
+    """Statistics of one direction.
+
+    Parameters
+    ----------
+    distance : (N,) float64
+        Per-sample distances (signed when ``signed``); only entries with ``status == KEPT`` count.
+    status : (N,) uint8
+        ``KEPT`` or the exclusion reason (``services.results``).
+    signed : bool
+        Whether ``distance`` carries a sign; the set functions always use |distance|.
+    percentiles : list of float
+        Extra percentiles to report, 0..100.
+    histogram_settings : Histogram
+        Bins and range; ``histogram_settings.signed`` None follows ``signed``.
+    """
+    kept = distance[status == KEPT]
+    unsigned = np.sort(np.abs(kept))
+    excluded = {name: int(np.count_nonzero(status == code)) for code, name in STATUS_NAMES.items()}
+    stats: dict = {"count": int(len(unsigned)), "total": int(len(distance)), "excluded": excluded}
+    if len(unsigned):
+        stats.update(
+            min=float(unsigned[0]),
+            p50=_ranked(unsigned, 50),
+            p75=_ranked(unsigned, 75),
+            p90=_ranked(unsigned, 90),
+            max=float(unsigned[-1]),
+            mean=float(unsigned.mean()),
+            rms=float(np.sqrt(np.mean(unsigned**2))),
+            std=float(unsigned.std()),
+            percentiles={f"p{p:g}": _ranked(unsigned, p) for p in percentiles},
+        )
+    else:
+        stats.update(_nan_if_empty(("min", "p50", "p75", "p90", "max", "mean", "rms", "std")))
+        stats["percentiles"] = {f"p{p:g}": None for p in percentiles}
+    if signed:
+        stats["signed"] = _signed_statistics(kept)
+    bin_signed = signed if histogram_settings.signed is None else (histogram_settings.signed and signed)
+    stats["histogram"] = histogram(kept if bin_signed else unsigned, histogram_settings, signed=bin_signed)
+    return stats
+
+
+def _signed_statistics(kept: np.ndarray) -> dict:
+    if len(kept) == 0:
+        return {"min": None, "max": None, "mean": None, "inside": None, "outside": None}
+    return {
+        "min": float(kept.min()),
+        "max": float(kept.max()),
+        "mean": float(kept.mean()),
+        "rms": float(np.sqrt(np.mean(kept**2))),
+        "inside": float(np.count_nonzero(kept < 0) / len(kept)),
+        "outside": float(np.count_nonzero(kept > 0) / len(kept)),
+    }
+
+
+def symmetric_statistics(forward: dict, backward: dict) -> dict:
+    """D1..D6 (as ``min``, ``p50``, ``p75``, ``p90``, ``max``, ``mean``): the max of the two directions."""
+    result = {}
+    for key in SET_FUNCTIONS:
+        values = [d[key] for d in (forward, backward) if d.get(key) is not None]
+        result[key] = max(values) if len(values) == 2 else None
+    return result
+
+
+def relative(values: dict, diagonal: float) -> dict:
+    """The set functions of ``values`` divided by ``diagonal`` (as Metro prints them)."""
+    return {
+        key: (None if values.get(key) is None or diagonal == 0 else values[key] / diagonal)
+        for key in SET_FUNCTIONS + ("rms",)
+        if key in values
+    }
+
+
+def verdict(
+    distance: np.ndarray, status: np.ndarray, points: np.ndarray, tolerance: Tolerance, *, signed: bool
+) -> dict:
+    """Pass/fail of the kept samples against a tolerance band (signed when the distances are)."""
+    keep = status == KEPT
+    values, where = distance[keep], points[keep]
+    if len(values) == 0:
+        return {"pass": False, "reason": "no sample counted", "share_in_tolerance": None,
+                "worst_deviation": None, "worst_location": None, "lower": tolerance.lower,
+                "upper": tolerance.upper, "min_share": tolerance.min_share}
+    deviation = values if signed else np.abs(values)
+    inside = (deviation >= tolerance.lower) & (deviation <= tolerance.upper)
+    share = float(np.count_nonzero(inside) / len(values))
+    # The worst deviation is the one furthest outside the band (or nearest its edge if all are in).
+    excess = np.maximum(deviation - tolerance.upper, tolerance.lower - deviation)
+    worst = int(np.argmax(excess))
+    return {
+        "pass": bool(share >= tolerance.min_share),
+        "share_in_tolerance": share,
+        "worst_deviation": float(deviation[worst]),
+        "worst_location": [float(c) for c in where[worst]],
+        "lower": tolerance.lower,
+        "upper": tolerance.upper,
+        "min_share": tolerance.min_share,
+    }
