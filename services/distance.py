@@ -1,14 +1,25 @@
 """Per-sample distances: exact point-to-surface (compiled BVH) and sample-to-sample (kd-tree).
 
-(Skeleton: the contract; the implementation is being written.)
+Sign convention (both modes): **positive outside, negative inside** the target surface, as in the ABSTAND
+paper. trimesh's ``signed_distance`` uses the opposite (positive inside).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+from .bvh import build_bvh, morton_codes, query_chunk
+from .errors import AbstandInputError
+from .pseudonormals import merged_ids, pseudonormals
+
+CHUNK = 1 << 17  # queries per compiled call: bounds the temporaries, and progress is reported between chunks
+_BLOCK = 256  # consecutive (Morton-ordered) queries that share a warm start, per parallel task
+_METRICS = {"euclidean": 2.0, "maximum": math.inf, "sum": 1.0}
 
 
 @dataclass
@@ -30,6 +41,62 @@ class DistanceResult:
     index: np.ndarray
 
 
+def _points(name: str, a, n: int | None = None) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise AbstandInputError(f"{name}: expected an (N, 3) array, got shape {a.shape}")
+    if n is not None and len(a) != n:
+        raise AbstandInputError(f"{name}: expected {n} rows (one per query), got {len(a)}")
+    if not np.isfinite(a).all():
+        raise AbstandInputError(f"{name}: contains NaN or infinite values")
+    return np.ascontiguousarray(a)
+
+
+def _cone(cone_angle, query_normals, n: int):
+    """(unit normals (N, 3) or None, cos, sin) for the double cone, validated."""
+    if cone_angle is None:
+        return None, 0.0, 1.0
+    if not 0.0 <= float(cone_angle) <= 90.0:
+        raise AbstandInputError(f"cone_angle: must be between 0 and 90 degrees, got {cone_angle}")
+    if query_normals is None:
+        raise AbstandInputError("cone_angle: needs query_normals (one normal per query)")
+    nrm = _points("query_normals", query_normals, n)
+    length = np.linalg.norm(nrm, axis=1)
+    if n and not (length > 0).all():
+        raise AbstandInputError("query_normals: contains zero-length normals")
+    theta = math.radians(float(cone_angle))
+    return np.ascontiguousarray(nrm / length[:, None]), math.cos(theta), math.sin(theta)
+
+
+def _bound2(max_distance) -> float:
+    if max_distance is None:
+        return math.inf
+    if not float(max_distance) >= 0.0:
+        raise AbstandInputError(f"max_distance: must be >= 0, got {max_distance}")
+    return float(max_distance) ** 2
+
+
+def _empty(n: int) -> DistanceResult:
+    return DistanceResult(np.full(n, np.nan), np.full((n, 3), np.nan), np.full(n, -1, np.int64))
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """Permutation that sorts (N, 3) points along a Z-order curve, so that neighbours in it are close."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
+    lo = points.min(axis=0)
+    extent = float((points.max(axis=0) - lo).max())
+    scale = 1023.0 / extent if extent > 0 else 0.0
+    # One sort of (code, index) packed in an int64 is several times faster than a stable argsort.
+    keys = (morton_codes(points, lo, scale) << 33) | np.arange(len(points), dtype=np.int64)
+    keys.sort()
+    return keys & ((1 << 33) - 1)
+
+
+def _sign(towards_query: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    return np.where(np.einsum("ij,ij->i", towards_query, normal) < 0.0, -1.0, 1.0)
+
+
 def surface_distances(
     queries: np.ndarray,
     vertices: np.ndarray,
@@ -40,8 +107,67 @@ def surface_distances(
     cone_angle: float | None = None,
     max_distance: float | None = None,
     progress: Callable[[float], None] | None = None,
+    chunk_size: int = CHUNK,
 ) -> DistanceResult:
-    raise NotImplementedError
+    """Exact float64 distance from each query point to the closest point of a triangle mesh.
+
+    Parameters
+    ----------
+    queries : (N, 3) float
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    signed : bool
+        Sign each distance by the angle-weighted pseudonormal of the closest feature (face, edge or vertex):
+        **positive outside, negative inside** (the ABSTAND convention; trimesh's is the opposite). Exact for
+        closed, consistently oriented meshes; on an open mesh the closest feature's orientation decides.
+        With a cone the sign still says on which side of the surface the query is (from the unrestricted
+        closest point), the magnitude is the cone distance.
+    query_normals : (N, 3) float, needed with ``cone_angle``
+    cone_angle : float, degrees in [0, 90]
+        Only surface points x with ``|dot(x - q, n)| >= cos(angle) |x - q|`` (a double cone around the query
+        normal) are partners; queries with none get NaN / -1.
+    max_distance : float
+        Partners farther than this are ignored (NaN / -1); bounds the search, so it also saves time.
+    progress : callable(fraction), called after each chunk, last with 1.0
+    chunk_size : int, queries per compiled call (memory bound); results do not depend on it
+
+    Returns
+    -------
+    DistanceResult with distance (N,), closest (N, 3), index (N,) into ``faces``.
+    """
+    q = _points("queries", queries)
+    v = _points("vertices", vertices)
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+        raise AbstandInputError(f"faces: expected an (F, 3) integer array, got shape {f.shape}, {f.dtype}")
+    f = f.astype(np.int64, copy=False)
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise AbstandInputError(f"faces: vertex index out of range 0..{len(v) - 1}")
+    n = len(q)
+    normals, cos_t, sin_t = _cone(cone_angle, query_normals, n)
+    bound2 = _bound2(max_distance)
+    if n == 0 or len(f) == 0:
+        if progress is not None:
+            progress(1.0)
+        return _empty(n)
+    # every entry is written by the compiled loop
+    out = DistanceResult(np.empty(n), np.empty((n, 3)), np.empty(n, np.int64))
+    bvh = build_bvh(v, f)
+    if signed:
+        fn, en, vn = pseudonormals(bvh.tri, merged_ids(v)[f[bvh.order]])
+    else:
+        fn, en, vn = np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3))
+    sign_mode = 0 if not signed else 1 if normals is None else 2
+    cone_normals = normals if normals is not None else np.zeros((0, 3))
+    order = morton_order(q)
+    step = max(int(chunk_size), 1)
+    for s in range(0, n, step):
+        query_chunk(bvh.box, bvh.right, bvh.start, bvh.count, bvh.tri, bvh.order, bvh.depth, q,
+                    order[s : s + step], cone_normals, cos_t, sin_t, bound2, _BLOCK, sign_mode, fn, en, vn,
+                    out.distance, out.closest, out.index)
+        if progress is not None:
+            progress(min(s + step, n) / n)
+    return out
 
 
 def sample_distances(
@@ -55,5 +181,95 @@ def sample_distances(
     cone_angle: float | None = None,
     max_distance: float | None = None,
     progress: Callable[[float], None] | None = None,
+    chunk_size: int = CHUNK,
 ) -> DistanceResult:
-    raise NotImplementedError
+    """Distance from each query to its nearest target sample (the ABSTAND paper's kd-tree method).
+
+    Parameters
+    ----------
+    queries : (N, 3) float
+    targets : (M, 3) float, samples of the other surface
+    metric : "euclidean" | "maximum" (Chebyshev) | "sum" (Manhattan)
+    signed : bool
+        ``sign(dot(q - partner, partner_normal))``: positive outside (needs ``target_normals``).
+    target_normals : (M, 3) float
+    query_normals : (N, 3) float, needed with ``cone_angle``
+    cone_angle : float, degrees in [0, 90]: the nearest target inside the double cone around the query's
+        normal (exact: the k nearest are searched, k doubled for queries still without a partner)
+    max_distance : float, in the chosen metric: farther targets are no partners (NaN / -1)
+    progress : callable(fraction), called after each chunk, last with 1.0
+
+    Returns
+    -------
+    DistanceResult with distance (N,), closest (N, 3) = the partner sample, index (N,) into ``targets``.
+    """
+    if metric not in _METRICS:
+        raise AbstandInputError(f"metric: must be one of {sorted(_METRICS)}, got {metric!r}")
+    q = _points("queries", queries)
+    tg = _points("targets", targets)
+    n = len(q)
+    normals, cos_t, _ = _cone(cone_angle, query_normals, n)
+    tn = _points("target_normals", target_normals, len(tg)) if signed else None
+    if signed and target_normals is None:
+        raise AbstandInputError("signed: needs target_normals in samples mode")
+    bound = math.inf if max_distance is None else math.sqrt(_bound2(max_distance))
+    out = _empty(n)
+    if n == 0 or len(tg) == 0:
+        if progress is not None:
+            progress(1.0)
+        return out
+    tree = cKDTree(tg)
+    p = _METRICS[metric]
+    step = max(int(chunk_size), 1)
+    for s in range(0, n, step):
+        qc = q[s : s + step]
+        if normals is None:
+            d, j = tree.query(qc, k=1, p=p, distance_upper_bound=_inclusive(bound), workers=-1)
+        else:
+            d, j = _cone_nearest(tree, qc, normals[s : s + step], cos_t, p, bound)
+        found = j < len(tg)
+        d = np.where(found, d, np.nan)
+        j = np.where(found, j, -1)
+        out.index[s : s + step] = j
+        out.closest[s : s + step][found] = tg[j[found]]
+        if signed:
+            d[found] *= _sign(qc[found] - tg[j[found]], tn[j[found]])
+        out.distance[s : s + step] = d
+        if progress is not None:
+            progress(min(s + step, n) / n)
+    return out
+
+
+def _inclusive(bound: float) -> float:
+    # cKDTree's upper bound is strict; the contract is "farther than max_distance is no partner".
+    return bound if math.isinf(bound) else np.nextafter(bound, math.inf)
+
+
+def _cone_nearest(tree: cKDTree, q: np.ndarray, normals: np.ndarray, cos_t: float, p: float, bound: float):
+    """Nearest target inside each query's double cone: k nearest, keep the first inside, double k if none."""
+    m, total = len(q), tree.n
+    d_out = np.full(m, np.inf)
+    j_out = np.full(m, total, np.int64)
+    todo = np.arange(m)
+    k = 8
+    while len(todo):
+        k = min(k, total)
+        still = []
+        # batches of at most ~2^21 candidate pairs keep memory bounded when k grows large
+        for part in np.array_split(todo, max(1, len(todo) * k // (1 << 21))):
+            d, j = tree.query(q[part], k=k, p=p, distance_upper_bound=_inclusive(bound), workers=-1)
+            d, j = d.reshape(len(part), k), j.reshape(len(part), k)
+            valid = j < total
+            w = tree.data[np.minimum(j, total - 1)] - q[part][:, None, :]
+            along = np.abs(np.einsum("ijk,ik->ij", w, normals[part]))
+            inside = valid & (along >= cos_t * np.linalg.norm(w, axis=2))
+            hit = inside.any(axis=1)
+            first = inside.argmax(axis=1)
+            rows = np.nonzero(hit)[0]
+            d_out[part[rows]] = d[rows, first[rows]]
+            j_out[part[rows]] = j[rows, first[rows]]
+            # unresolved with the k-th neighbour still within the bound: nearer cone partners may follow
+            still.append(part[~hit & valid[:, -1] & (k < total)])
+        todo = np.concatenate(still)
+        k *= 2
+    return d_out, j_out

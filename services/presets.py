@@ -112,35 +112,86 @@ class Tolerance(_Section):
 
 
 class Color(_Section):
-    map: str = Field("fire", description="Colour map of the colour-coded surface (a colorcet/matplotlib name).")
+    map: str = Field(
+        "black-body",
+        description="Colour map of the colour-coded surface: black-body (fire), isoluminant, isoluminant-cm, "
+        "neutral (gray), diverging, coolwarm, viridis, rainbow (never a default), tolerance (in-band grey, "
+        "signal colours outside tolerance.lower/upper), or any colorcet/matplotlib name.",
+    )
     glyph_map: str | None = Field(None, description="Colour map of the glyphs; null = same as map.")
-    neutral_map: str = Field("gray", description="Map for neutral context geometry.")
-    range: Literal["auto", "symmetric"] | tuple[float, float] = Field("auto")
+    neutral_map: str = Field(
+        "neutral", description="Where single-colour geometry (context, excluded) takes its colour from, when one "
+        "of its colours is far (CIELAB) from the active scale; else the farthest sRGB colour is used."
+    )
+    range: Literal["auto", "symmetric"] | tuple[float, float] = Field(
+        "auto", description="auto: the data (from 0 when unsigned); symmetric: about zero; or [low, high]. "
+        "Automatic ranges are widened to round ticks."
+    )
     steps: int = Field(16, ge=2, le=256, description="Number of discrete colour steps (one material each).")
+
+    @field_validator("range")
+    @classmethod
+    def _ordered(cls, value):
+        if not isinstance(value, str) and not value[0] < value[1]:
+            raise ValueError("color.range must be auto, symmetric or [low, high] with low < high")
+        return value
+
+    @field_validator("map", "glyph_map", "neutral_map")
+    @classmethod
+    def _known_map(cls, value):
+        # fail at validation, not after the distances; the picture extra may be absent on a numbers-only install
+        try:
+            from .colors import colormap
+        except ImportError:
+            return value
+        if value is not None:
+            try:
+                colormap(value)
+            except PresetError as exc:
+                raise ValueError(str(exc).split(": ", 1)[1]) from None
+        return value
 
 
 class Transparency(_Section):
-    mode: Literal["alpha", "wireframe", "none"] = "alpha"
+    mode: Literal["alpha", "wireframe", "none"] = Field(
+        "alpha", description="alpha: material opacity (d/Tr, glTF BLEND); wireframe: in the OBJ each translucent "
+        "triangle becomes three edge quads covering its opacity's share of its area; none: all opaque."
+    )
     reference_alpha: float = Field(0.15, ge=0, le=1, description="Opacity of neutral reference context.")
     by_signed_distance: bool = Field(False, description="Inside opaque, outside transparent (symmetric).")
     levels: int = Field(4, ge=1, le=32, description="Number of distinct transparency values.")
+    outside_alpha: float = Field(
+        0.3, gt=0, le=1, description="Opacity of the farthest outside faces when by_signed_distance."
+    )
 
 
 class Glyphs(_Section):
     count: int = Field(0, ge=0, description="Distance glyphs per direction; 0 = none.")
-    shape: Literal["cylinder", "prism"] = "cylinder"
-    sides: int = Field(8, ge=3, le=64)
+    shape: Literal["cylinder", "prism"] = Field(
+        "cylinder", description="cylinder: `sides` sides (8 or more look round); prism: 3 to 6 sides, fewer polygons."
+    )
+    sides: int = Field(8, ge=3, le=64, description="Sides at most; fewer when export.polygon_budget needs it.")
     radius: float | None = Field(None, gt=0, description="Glyph radius; null = automatic from the scene size.")
+
+    @model_validator(mode="after")
+    def _prism_sides(self) -> Glyphs:
+        if self.shape == "prism" and self.sides > 6:
+            raise ValueError("glyphs.sides: a prism has 3 to 6 sides; use glyphs.shape=cylinder for more")
+        return self
 
 
 class Legend(_Section):
     title: str = "Distance"
-    units: str = ""
+    units: str = Field("", description="Units shown on the legend; empty = the inputs' units if declared, "
+                       "else 'input units'.")
     ticks: int = Field(5, ge=2, le=20, description="Approximate number of round tick values.")
 
 
 class Export(_Section):
-    formats: list[Literal["obj", "ply", "glb", "png", "histogram"]] = Field(default_factory=list)
+    formats: list[Literal["obj", "ply", "glb", "png", "histogram"]] = Field(
+        default_factory=list, description="obj: OBJ+MTL scene; ply: binary PLY per coloured surface; glb: glTF "
+        "2.0; png: preview render; histogram: PNG+SVG. Every colour-coded export comes with legend.png."
+    )
     polygon_budget: int = Field(2_000_000, ge=1000, description="Faces in the whole OBJ scene at most.")
 
 

@@ -1,15 +1,28 @@
 """Dense, area-weighted surface sampling with a normal per sample.
 
-(Skeleton: the contract; the implementation is being written.)
+Determinism: the random generator is seeded from ``[seed, key]`` where ``key`` is a 64-bit digest of the
+surface's own vertex and face arrays, and the samples are drawn in chunks of a fixed size. So the same
+surface and seed give the same samples bit for bit, whichever role (reference or actual) the surface
+plays: swapping the inputs of a symmetric comparison swaps the sample sets and changes nothing else.
+
+Order: within each chunk the face samples come sorted by face index (the same random set, drawn through
+sorted uniforms), which makes the gathers here and the distance queries downstream memory-coherent.
+A prefix of the samples is therefore not a random subset: draw one with a generator when you need it.
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .load import Surface
+from .errors import AbstandInputError
+from .load import Surface, triangle_areas
+from .normals import face_normals, vertex_normals
+
+CHUNK = 1 << 20  # samples drawn per batch: bounds the temporaries; part of the random stream's definition
 
 
 @dataclass
@@ -33,6 +46,15 @@ class Samples:
         return len(self.points)
 
 
+def surface_key(surface: Surface) -> int:
+    """64-bit digest of the surface's geometry (vertices and faces), independent of its path and role."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(surface.vertices, dtype="<f8").tobytes())
+    if surface.faces is not None:
+        digest.update(np.ascontiguousarray(surface.faces, dtype="<i8").tobytes())
+    return int.from_bytes(digest.digest()[:8], "little")
+
+
 def sample_surface(
     surface: Surface,
     *,
@@ -41,4 +63,118 @@ def sample_surface(
     seed: int = 0,
     include_vertices: bool = False,
 ) -> Samples:
-    raise NotImplementedError
+    """Draw uniform random samples over a surface's area, each with its face's unit normal.
+
+    Parameters
+    ----------
+    surface : Surface
+        A mesh, or a point cloud (its points are the samples).
+    count : int, optional
+        Number of face samples. Exactly one of ``count`` and ``density`` must be given.
+    density : float, optional
+        Samples per unit area: ``count = ceil(density * area)``. Not for point clouds (no area).
+    seed : int
+        Together with the surface's geometry, fixes the samples bit for bit (across NumPy versions too).
+    include_vertices : bool
+        Mesh: append every vertex that a face uses with its angle-weighted normal, ``face = -1``.
+        Point cloud: use every point, whatever ``count``.
+
+    Returns
+    -------
+    Samples
+        ``requested`` is the count asked for; ``len(samples)`` is what was produced (a cloud smaller than
+        ``count`` gives all its points; ``include_vertices`` adds the vertices).
+
+    Raises
+    ------
+    ValueError
+        Neither or both of count and density, or a negative one.
+    AbstandInputError
+        ``density`` on a point cloud.
+    """
+    if (count is None) == (density is None):
+        raise ValueError("give exactly one of count and density")
+    if count is not None and count < 0:
+        raise ValueError(f"count must be >= 0, got {count}")
+    if density is not None and not density > 0:
+        raise ValueError(f"density must be > 0, got {density}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    bits = np.random.PCG64(np.random.SeedSequence([int(seed), surface_key(surface)]))
+    if surface.is_point_cloud:
+        if density is not None:
+            raise AbstandInputError(
+                f"{surface.path}: sampling.density needs an area but this is a point cloud; set sampling.count"
+            )
+        return _sample_cloud(surface, int(count), bits, include_vertices)
+
+    vertices, faces = surface.vertices, surface.faces
+    areas = triangle_areas(vertices, faces)
+    if count is None:
+        count = math.ceil(density * float(areas.sum()))
+    count = int(count)
+    corners = _used_vertices(vertices, faces) if include_vertices else np.zeros(0, dtype=np.int64)
+    total = len(corners)
+    points = np.empty((count + total, 3))
+    normals = np.empty((count + total, 3))
+    face = np.empty(count + total, dtype=np.int64)
+    cumulative = np.cumsum(areas)
+    unit = face_normals(vertices, faces)
+    for start in range(0, count, CHUNK):
+        n = min(CHUNK, count - start)
+        # inverse-CDF face choice, area-weighted. Sorted uniforms give the same sample set in face order:
+        # the gathers below become sequential (3x faster) and the distance queries coherent.
+        # The clip guards u * total rounding onto the last edge.
+        u = _uniform(bits, n)
+        u.sort()
+        chosen = np.searchsorted(cumulative, u * cumulative[-1], side="right")
+        np.minimum(chosen, len(faces) - 1, out=chosen)
+        r1, r2 = np.sqrt(_uniform(bits, n)), _uniform(bits, n)
+        # uniform barycentric weights (Osada et al. 2002): (1 - sqrt r1, sqrt r1 (1 - r2), sqrt r1 r2),
+        # applied as a + s (b - a) + t (c - a): exact on faces in a coordinate plane
+        tri = faces[chosen]
+        a = vertices[tri[:, 0]]
+        out = points[start : start + n]
+        np.multiply(vertices[tri[:, 1]] - a, (r1 * (1.0 - r2))[:, None], out=out)
+        out += (vertices[tri[:, 2]] - a) * (r1 * r2)[:, None]
+        out += a
+        normals[start : start + n] = unit[chosen]
+        face[start : start + n] = chosen
+    if include_vertices:
+        points[count:] = vertices[corners]
+        normals[count:] = vertex_normals(vertices, faces)[corners]
+        face[count:] = -1
+    return Samples(points, normals, face, count)
+
+
+def _uniform(bits: np.random.PCG64, n: int) -> np.ndarray:
+    """(n,) uniform doubles in [0, 1) from the top 53 bits of raw PCG64 output.
+
+    NumPy keeps bit generators' streams stable across versions but not ``Generator`` methods: building
+    the doubles here keeps the samples bit for bit the same across NumPy upgrades too.
+    """
+    return (bits.random_raw(n) >> np.uint64(11)) * (1.0 / (1 << 53))
+
+
+def _used_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces] = True
+    return np.flatnonzero(used)
+
+
+def _sample_cloud(surface: Surface, count: int, bits: np.random.PCG64, include_vertices: bool) -> Samples:
+    points, normals = surface.vertices, surface.point_normals
+    if include_vertices or count >= len(points):
+        chosen = slice(None)
+    else:
+        # the points with the count smallest random keys: a uniform subset without replacement, sorted to
+        # keep the file's (usually scan-coherent) order, which the distance queries like
+        keys = bits.random_raw(len(points))
+        chosen = np.sort(np.argpartition(keys, count - 1)[:count]) if count else np.zeros(0, dtype=np.int64)
+    picked = points[chosen]
+    return Samples(
+        np.array(picked, dtype=np.float64),
+        np.array(normals[chosen], dtype=np.float64),
+        np.full(len(picked), -1, dtype=np.int64),
+        count,
+    )

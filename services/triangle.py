@@ -14,7 +14,7 @@ from numba import njit
 FACE, EDGE_AB, EDGE_BC, EDGE_CA, VERTEX_A, VERTEX_B, VERTEX_C = 0, 1, 2, 3, 4, 5, 6
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def box_distance2(box, i, px, py, pz):
     """Squared distance from point p to the axis-aligned box ``box[i] = (lo x y z, hi x y z)``."""
     d = 0.0
@@ -75,7 +75,7 @@ def _closest_on_segments(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return best, rx, ry, rz, feat
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def closest_point(tri, t, px, py, pz):
     """Closest point of triangle ``tri[t] = (a, b, c)`` (9 floats) to p (Ericson, Real-Time Collision Detection
     5.1.5), in float64. Returns (squared distance, x, y, z, feature)."""
@@ -117,7 +117,8 @@ def closest_point(tri, t, px, py, pz):
         qx, qy, qz = bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
         return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2, qx, qy, qz, EDGE_BC
     den = va + vb + vc
-    if not den > 0.0:
+    # Zero area, or rounding at a region border: the edges give the answer (never 0/0).
+    if not (den > 0.0 and va >= 0.0 and vb >= 0.0 and vc >= 0.0):
         return _closest_on_segments(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
     v = vb / den
     w = vc / den
@@ -125,3 +126,134 @@ def closest_point(tri, t, px, py, pz):
     qy = ay + aby * v + acy * w
     qz = az + abz * v + acz * w
     return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2, qx, qy, qz, FACE
+
+
+@njit(cache=True)
+def _inside(tri, t, x, y, z):
+    # Barycentric test of a point already in the triangle's plane.
+    ax, ay, az = tri[t, 0], tri[t, 1], tri[t, 2]
+    e0x, e0y, e0z = tri[t, 3] - ax, tri[t, 4] - ay, tri[t, 5] - az
+    e1x, e1y, e1z = tri[t, 6] - ax, tri[t, 7] - ay, tri[t, 8] - az
+    wx, wy, wz = x - ax, y - ay, z - az
+    d00 = e0x * e0x + e0y * e0y + e0z * e0z
+    d01 = e0x * e1x + e0y * e1y + e0z * e1z
+    d11 = e1x * e1x + e1y * e1y + e1z * e1z
+    d20 = wx * e0x + wy * e0y + wz * e0z
+    d21 = wx * e1x + wy * e1y + wz * e1z
+    den = d00 * d11 - d01 * d01
+    if not den > 0.0:
+        return False
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    return v >= 0.0 and w >= 0.0 and v + w <= 1.0
+
+
+@njit(cache=True)
+def cone_closest_point(tri, t, px, py, pz, nx, ny, nz, cos_t, sin_t):
+    """Closest point of triangle ``tri[t]`` to p among the points x of the double cone
+    ``|dot(x - p, n)| >= cos_t |x - p|`` (n unit). Returns (squared distance, x, y, z); inf when they do not meet.
+
+    The minimiser is one of: the plane projection of p (if in the triangle and the cone); where a cone
+    generator in the plane of n and the face normal meets the plane (the critical points of the distance on
+    the plane's conic, one per hyperbola branch), if in the triangle; on each edge, the segment's own
+    minimiser or an end of a feasible parameter interval (roots of a quadratic, or the segment's ends).
+    """
+    ax, ay, az = tri[t, 0], tri[t, 1], tri[t, 2]
+    bx, by, bz = tri[t, 3], tri[t, 4], tri[t, 5]
+    cx, cy, cz = tri[t, 6], tri[t, 7], tri[t, 8]
+    c2 = cos_t * cos_t
+    best = math.inf
+    rx = ry = rz = math.nan
+    mx = (by - ay) * (cz - az) - (bz - az) * (cy - ay)
+    my = (bz - az) * (cx - ax) - (bx - ax) * (cz - az)
+    mz = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    mm = math.sqrt(mx * mx + my * my + mz * mz)
+    if mm > 0.0:
+        mx, my, mz = mx / mm, my / mm, mz / mm
+        hs = (px - ax) * mx + (py - ay) * my + (pz - az) * mz
+        mn = mx * nx + my * ny + mz * nz
+        qx, qy, qz = px - hs * mx, py - hs * my, pz - hs * mz
+        if (abs(mn) >= cos_t or hs == 0.0) and _inside(tri, t, qx, qy, qz):
+            return hs * hs, qx, qy, qz  # the unconstrained minimum over the plane is allowed
+        sg = 1.0 if mn >= 0.0 else -1.0
+        ex, ey, ez = mx - mn * nx, my - mn * ny, mz - mn * nz
+        es = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if es > 1e-12:
+            ex, ey, ez = ex / es, ey / es, ez / es
+            for k in range(2):
+                sk = sin_t if k == 0 else -sin_t
+                ux = sg * cos_t * nx + sk * ex
+                uy = sg * cos_t * ny + sk * ey
+                uz = sg * cos_t * nz + sk * ez
+                du = ux * mx + uy * my + uz * mz
+                if du != 0.0:
+                    tt = -hs / du
+                    xx, xy, xz = px + tt * ux, py + tt * uy, pz + tt * uz
+                    if tt * tt < best and _inside(tri, t, xx, xy, xz):
+                        best = tt * tt
+                        rx, ry, rz = xx, xy, xz
+    for e in range(3):
+        if e == 0:
+            sx, sy, sz, tx, ty, tz = ax, ay, az, bx, by, bz
+        elif e == 1:
+            sx, sy, sz, tx, ty, tz = bx, by, bz, cx, cy, cz
+        else:
+            sx, sy, sz, tx, ty, tz = cx, cy, cz, ax, ay, az
+        dx, dy, dz = tx - sx, ty - sy, tz - sz
+        wx, wy, wz = sx - px, sy - py, sz - pz
+        a0 = wx * nx + wy * ny + wz * nz
+        a1 = dx * nx + dy * ny + dz * nz
+        ww = wx * wx + wy * wy + wz * wz
+        wd = wx * dx + wy * dy + wz * dz
+        dd = dx * dx + dy * dy + dz * dz
+        # Inside the cone where g(s) = A s^2 + B s + C >= 0.
+        qa = a1 * a1 - c2 * dd
+        qb = 2.0 * (a0 * a1 - c2 * wd)
+        qc = a0 * a0 - c2 * ww
+        s_min = -1.0
+        if dd > 0.0:
+            s_min = min(max(-wd / dd, 0.0), 1.0)
+        r1 = r2 = -1.0
+        if qa != 0.0:
+            disc = qb * qb - 4.0 * qa * qc
+            if disc >= 0.0:
+                sq = math.sqrt(disc)
+                qq = -0.5 * (qb + (sq if qb >= 0.0 else -sq))
+                if qq != 0.0:
+                    r1 = qq / qa
+                    r2 = qc / qq
+                else:
+                    r1 = 0.0
+        elif qb != 0.0:
+            r1 = -qc / qb
+        for j in range(5):
+            s = 0.0 if j == 0 else 1.0 if j == 1 else s_min if j == 2 else r1 if j == 3 else r2
+            if s < 0.0 or s > 1.0:
+                continue
+            if j < 3 and qa * s * s + qb * s + qc < 0.0:
+                continue  # roots are on the cone by construction; other candidates must be inside it
+            xx, xy, xz = wx + s * dx, wy + s * dy, wz + s * dz
+            d2 = xx * xx + xy * xy + xz * xz
+            if d2 < best:
+                best = d2
+                rx, ry, rz = px + xx, py + xy, pz + xz
+    return best, rx, ry, rz
+
+
+@njit(cache=True)
+def sphere_outside_cone(box, i, px, py, pz, nx, ny, nz, cos_t, sin_t):
+    """True when the bounding sphere of box i lies wholly outside the double cone at p around n."""
+    cx = 0.5 * (box[i, 0] + box[i, 3]) - px
+    cy = 0.5 * (box[i, 1] + box[i, 4]) - py
+    cz = 0.5 * (box[i, 2] + box[i, 5]) - pz
+    r2 = 0.25 * ((box[i, 3] - box[i, 0]) ** 2 + (box[i, 4] - box[i, 1]) ** 2 + (box[i, 5] - box[i, 2]) ** 2)
+    d2 = cx * cx + cy * cy + cz * cz
+    if d2 <= r2:
+        return False
+    d = math.sqrt(d2)
+    sd = math.sqrt(r2) / d  # sin of the sphere's angular radius
+    cos_sum = cos_t * math.sqrt(1.0 - sd * sd) - sin_t * sd  # cos(theta + angular radius)
+    if cos_sum <= 0.0:
+        return False
+    # Outside when the angle to the axis line exceeds theta + angular radius; a little slack for rounding.
+    return abs(cx * nx + cy * ny + cz * nz) < cos_sum * d * (1.0 - 1e-12)

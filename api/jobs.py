@@ -1,0 +1,305 @@
+"""Job routes: submit (JSON or multipart), status from Redis or the manifest, artifacts, uploads, cancel."""
+
+from __future__ import annotations
+
+import json
+import re
+import uuid
+from pathlib import PurePosixPath
+from typing import Any
+
+from fastapi import APIRouter, Depends, Header, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import BaseModel, ValidationError
+from starlette.datastructures import UploadFile
+
+from services import jobs, presets
+from services.errors import AbstandInputError, PresetError
+from services.storage import ObjectNotFound, StorageError, content_type
+from worker.app import TASK_NAME
+from worker.state import LiveUnavailable
+
+from .auth import tenant
+from .problems import MEDIA_TYPE, Problem
+
+router = APIRouter(prefix="/v1", tags=["jobs"])
+JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+SAFE_SUFFIX = re.compile(r"^\.[A-Za-z0-9]{1,8}$")
+
+
+class Progress(BaseModel):
+    stage: str
+    fraction: float
+    overall: float
+
+
+class Artifact(BaseModel):
+    name: str
+    size: int | None = None
+    content_type: str
+    url: str
+
+
+class Job(BaseModel):
+    id: str
+    state: str
+    labels: dict[str, str] = {}
+    created_at: str | None = None
+    started_at: str | None = None
+    finished_at: str | None = None
+    progress: Progress | None = None
+    attempts: int | None = None
+    timings: dict[str, float] = {}
+    summary: dict[str, Any] | None = None
+    artifacts: list[Artifact] = []
+    error: dict[str, Any] | None = None
+    note: str | None = None
+
+
+ERRORS = {code: {"content": {MEDIA_TYPE: {}}} for code in (401, 404, 413, 415, 422, 503)}
+SUBMIT_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": jobs.JobSpec.model_json_schema()},
+            "multipart/form-data": {"schema": {
+                "type": "object", "required": ["reference", "actual"],
+                "properties": {
+                    "reference": {"type": "string", "format": "binary"},
+                    "actual": {"type": "string", "format": "binary"},
+                    "job": {"type": "string", "description": "The job JSON without reference and actual."},
+                }}},
+        },
+    }
+}
+
+
+def _runtime(request: Request):
+    return request.app.state.runtime
+
+
+def _live_errors(fn, *args, **kwargs):
+    try:
+        return fn(*args, **kwargs)
+    except LiveUnavailable as exc:
+        raise Problem("broker-unavailable", f"the job queue is unreachable, nothing was queued: {exc}") from None
+
+
+def _storage_errors(fn, *args, **kwargs):
+    try:
+        return fn(*args, **kwargs)
+    except StorageError as exc:
+        raise Problem("storage-unavailable", str(exc)) from None
+
+
+def _errors_of(exc: ValidationError) -> list[dict]:
+    return [{"loc": ".".join(str(p) for p in e["loc"]) or "(body)", "msg": e["msg"]} for e in exc.errors()]
+
+
+async def _read_submission(request: Request) -> tuple[dict, dict[str, UploadFile]]:
+    kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if kind == "multipart/form-data":
+        form = await request.form()
+        files = {side: form.get(side) for side in ("reference", "actual")}
+        for side, value in files.items():
+            if not isinstance(value, UploadFile):
+                raise Problem("invalid-job", f"{side}: a multipart job needs a file field {side!r}",
+                              errors=[{"loc": side, "msg": "file missing"}])
+        raw = form.get("job") or "{}"
+        if not isinstance(raw, str):
+            raise Problem("malformed-request", "job: the form field 'job' holds the job JSON as text")
+        document = _parse_json(raw, "the form field 'job'")
+        for side in files:
+            if side in document:
+                raise Problem("invalid-job", f"{side}: given both as a file and in the job JSON",
+                              errors=[{"loc": side, "msg": "given twice"}])
+            document[side] = "upload:pending"
+        return document, files
+    if kind in ("application/json", "") or kind.endswith("+json"):
+        return _parse_json((await request.body()).decode("utf-8", "replace"), "the request body"), {}
+    raise Problem("unsupported-media-type", f"send the job as application/json or multipart/form-data, not {kind!r}")
+
+
+def _parse_json(text: str, where: str) -> dict:
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise Problem("malformed-request", f"{where} is not valid JSON: {exc}") from None
+    if not isinstance(document, dict):
+        raise Problem("malformed-request", f"{where} must be a JSON object")
+    return document
+
+
+@router.post("/jobs", status_code=202, response_model=Job, openapi_extra=SUBMIT_BODY, responses=ERRORS,
+             summary="Submit a comparison job")
+async def submit_job(request: Request, tenant: str = Depends(tenant),
+                     idempotency_key: str | None = Header(None, max_length=200)):
+    document, files = await _read_submission(request)
+    try:
+        spec = jobs.JobSpec.model_validate(document)
+    except ValidationError as exc:
+        errors = _errors_of(exc)
+        raise Problem("invalid-job", "; ".join(f"{e['loc']}: {e['msg']}" for e in errors), errors=errors) from None
+    return await run_in_threadpool(_submit, request, tenant, spec, files, idempotency_key)
+
+
+def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idempotency_key: str | None):
+    runtime = _runtime(request)
+    store, live, settings = runtime.store, runtime.live, runtime.settings
+    try:
+        presets.resolve(spec.preset, spec.overrides)
+    except PresetError as exc:
+        raise Problem("invalid-preset", str(exc), errors=exc.errors) from None
+    if not files:
+        for side in ("reference", "actual"):
+            try:
+                key = jobs.input_key(getattr(spec, side), tenant, store)
+            except AbstandInputError as exc:
+                raise Problem("invalid-input", f"{side}: {exc}", errors=[{"loc": side, "msg": str(exc)}]) from None
+            if _storage_errors(store.size, key) is None:
+                raise Problem("input-not-found", f"{side}: object {key!r} does not exist in the store",
+                              errors=[{"loc": side, "msg": "no such object"}])
+    job_id = uuid.uuid4().hex
+    if idempotency_key:
+        existing = _live_errors(live.claim_idempotency, tenant, idempotency_key, job_id)
+        if existing:
+            return _job_response(request, tenant, existing, 202)
+    try:
+        for side, upload in files.items():
+            suffix = PurePosixPath(upload.filename or "").suffix
+            name = side + (suffix.lower() if SAFE_SUFFIX.match(suffix) else "")
+            key = jobs.job_prefix(tenant, job_id) + "inputs/" + name
+            _storage_errors(store.put_file, key, upload.file)
+            setattr(spec, side, key)
+        job = {"id": job_id, "tenant": tenant, "spec": spec.model_dump(mode="json"), "created_at": jobs.now(),
+               "queue": settings.queue}
+        _live_errors(live.create, job_id, {"tenant": tenant, "state": "queued", "job": job,
+                                           "created_at": job["created_at"]})
+        try:
+            request.app.state.celery.send_task(TASK_NAME, args=[job], task_id=job_id, queue=settings.queue)
+        except Exception as exc:  # noqa: BLE001 - kombu raises several types for an unreachable broker
+            try:
+                live.delete(job_id)
+            except LiveUnavailable:
+                pass
+            raise Problem("broker-unavailable", f"the job queue is unreachable, nothing was queued: {exc}") from None
+    except Problem:
+        if idempotency_key:
+            try:
+                live.release_idempotency(tenant, idempotency_key)
+            except LiveUnavailable:
+                pass
+        raise
+    return _job_response(request, tenant, job_id, 202)
+
+
+def _job_response(request: Request, tenant: str, job_id: str, status: int = 200) -> JSONResponse:
+    job = _find_job(request, tenant, job_id)
+    return JSONResponse(job.model_dump(mode="json"), status_code=status,
+                        headers={"Location": f"/v1/jobs/{job_id}"})
+
+
+def _find_job(request: Request, tenant: str, job_id: str) -> Job:
+    """Live state from Redis while the job runs; the manifest once it is done or when Redis has forgotten."""
+    if not JOB_ID.match(job_id):
+        raise Problem("unknown-job", f"no job {job_id!r}")
+    runtime = _runtime(request)
+    live_down = None
+    try:
+        record = runtime.live.get(job_id)
+    except LiveUnavailable as exc:
+        record, live_down = None, exc  # finished jobs are still served from their manifests
+    if record and record.get("tenant") != tenant:
+        record = None
+    if record is None or record.get("state") in jobs.TERMINAL:
+        manifest = _storage_errors(jobs.read_manifest, runtime.store, tenant, job_id)
+        if manifest is not None:
+            return _from_manifest(request, manifest)
+    if record is None and live_down:
+        raise Problem("broker-unavailable", f"job {job_id} has no manifest yet, and its live state is out of "
+                      f"reach: {live_down}")
+    if record is None:
+        raise Problem("unknown-job", f"no job {job_id!r}")
+    spec = (record.get("job") or {}).get("spec", {})
+    return Job(id=job_id, state=record["state"], labels=spec.get("labels", {}), created_at=record.get("created_at"),
+               started_at=record.get("started_at"), finished_at=record.get("finished_at"),
+               progress=record.get("progress"), attempts=record.get("attempts"), error=record.get("error"),
+               note=record.get("note"))
+
+
+def _from_manifest(request: Request, manifest: dict) -> Job:
+    runtime = _runtime(request)
+    job_id, tenant = manifest["id"], manifest["tenant"]
+    artifacts = []
+    for item in manifest["artifacts"]:
+        key = jobs.artifact_key(tenant, job_id, item["name"])
+        url = runtime.store.presigned_url(key, runtime.settings.presign_expires) or str(
+            request.url_for("get_artifact", job_id=job_id, name=item["name"]))
+        artifacts.append(Artifact(url=url, **item))
+    done = manifest["state"] == "succeeded"
+    return Job(id=job_id, state=manifest["state"], labels=manifest.get("labels") or {},
+               created_at=manifest.get("created_at"), started_at=manifest.get("started_at"),
+               finished_at=manifest.get("finished_at"), attempts=manifest.get("attempts"),
+               progress=Progress(stage="uploading", fraction=1.0, overall=1.0) if done else None,
+               timings=manifest.get("timings") or {}, summary=manifest.get("summary"), artifacts=artifacts,
+               error=manifest.get("error"))
+
+
+@router.get("/jobs/{job_id}", response_model=Job, responses=ERRORS, summary="A job's state, progress and results")
+def get_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
+    return _find_job(request, tenant, job_id)
+
+
+@router.post("/jobs/{job_id}:cancel", response_model=Job, status_code=202, responses=ERRORS,
+             summary="Cancel a queued or running job")
+def cancel_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
+    job = _find_job(request, tenant, job_id)
+    if job.state not in jobs.TERMINAL:
+        runtime = _runtime(request)
+        _live_errors(runtime.live.update, job_id, state="cancelled", finished_at=jobs.now())
+        if job.state == "queued":  # no worker will write its manifest: the API does
+            record = _live_errors(runtime.live.get, job_id)
+            manifest = jobs.build_manifest(record["job"], "cancelled")
+            _storage_errors(jobs.write_manifest, runtime.store, manifest)
+    return JSONResponse(_find_job(request, tenant, job_id).model_dump(mode="json"), status_code=202)
+
+
+@router.get("/jobs/{job_id}/artifacts/{name:path}", name="get_artifact", responses=ERRORS,
+            summary="Download an artifact (the filesystem store's artifact URL)")
+def get_artifact(job_id: str, name: str, request: Request, tenant: str = Depends(tenant)):
+    if not JOB_ID.match(job_id):
+        raise Problem("unknown-job", f"no job {job_id!r}")
+    runtime = _runtime(request)
+    manifest = _storage_errors(jobs.read_manifest, runtime.store, tenant, job_id)
+    if manifest is None:
+        raise Problem("unknown-job", f"no finished job {job_id!r}")
+    if name not in {item["name"] for item in manifest["artifacts"]}:
+        raise Problem("unknown-artifact", f"job {job_id} has no artifact {name!r}")
+    try:
+        body = _storage_errors(runtime.store.open, jobs.artifact_key(tenant, job_id, name))
+    except ObjectNotFound:
+        raise Problem("unknown-artifact", f"artifact {name!r} of job {job_id} is missing from the store") from None
+    chunks = iter(lambda: body.read(1 << 20), b"")
+    return StreamingResponse(chunks, media_type=content_type(name),
+                             headers={"Content-Disposition": f'attachment; filename="{PurePosixPath(name).name}"'})
+
+
+@router.post("/uploads", status_code=201, responses=ERRORS, summary="Upload an input; use it as 'upload:<id>'",
+             openapi_extra={"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
+                 "type": "object", "required": ["file"],
+                 "properties": {"file": {"type": "string", "format": "binary"}}}}}}})
+async def upload(request: Request, tenant: str = Depends(tenant)):
+    kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if kind != "multipart/form-data":
+        raise Problem("unsupported-media-type", "upload a file as multipart/form-data field 'file'")
+    form = await request.form()
+    file = form.get("file")
+    if not isinstance(file, UploadFile):
+        raise Problem("invalid-request", "file: the multipart field 'file' is missing",
+                      errors=[{"loc": "file", "msg": "file missing"}])
+    suffix = PurePosixPath(file.filename or "").suffix
+    upload_id = uuid.uuid4().hex + (suffix.lower() if SAFE_SUFFIX.match(suffix) else "")
+    key = jobs.upload_key(tenant, upload_id)
+    size = await run_in_threadpool(_storage_errors, _runtime(request).store.put_file, key, file.file)
+    return {"id": upload_id, "ref": jobs.UPLOAD_PREFIX + upload_id, "key": key, "size": size}

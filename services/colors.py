@@ -1,0 +1,250 @@
+"""Colour maps by name, stepped colour scales over a distance range, CIELAB, and the automatic single colour.
+
+Our map names are aliases onto colorcet (CET maps by Peter Kovesi) and matplotlib; nothing is hand-typed.
+Any other colorcet or matplotlib map name is accepted as-is, without a perceptual claim.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import colorcet
+import matplotlib
+import numpy as np
+from matplotlib.ticker import MaxNLocator
+
+from .errors import PresetError
+
+
+@dataclass(frozen=True)
+class MapEntry:
+    """One of our named maps.
+
+    source : colorcet / matplotlib name; kind : what the map is for (and what the tests check in CIELAB);
+    span : the part of the source map used (0..1), e.g. to drop pure black where shading must stay visible.
+    """
+
+    source: str
+    kind: str  # sequential | isoluminant | diverging | neutral | rainbow | tolerance
+    span: tuple[float, float] = (0.0, 1.0)
+    note: str = ""
+
+
+MAPS: dict[str, MapEntry] = {
+    "black-body": MapEntry(
+        "CET_L3", "sequential", (0.12, 0.97), "colorcet fire: black-red-yellow-white, the classic for unsigned"
+    ),
+    "fire": MapEntry("CET_L3", "sequential", (0.12, 0.97), "alias of black-body"),
+    "isoluminant": MapEntry("CET_I1", "isoluminant", note="cyan-green-orange at constant lightness: keeps depth cues"),
+    "isoluminant-cm": MapEntry("CET_I3", "isoluminant", note="cyan-magenta opponent colours at constant lightness"),
+    "neutral": MapEntry("CET_L1", "neutral", (0.2, 0.85), "grey ramp without signal colours (Rogowitz)"),
+    "gray": MapEntry("CET_L1", "neutral", (0.2, 0.85), "alias of neutral"),
+    "diverging": MapEntry("CET_D1A", "diverging", note="blue-white-red, perceptually uniform, for signed distances"),
+    "coolwarm": MapEntry("coolwarm", "diverging", note="matplotlib's Moreland map"),
+    "viridis": MapEntry("viridis", "sequential"),
+    "rainbow": MapEntry("CET_R1", "rainbow", note="offered because people expect it; never a default"),
+    "tolerance": MapEntry("CET_D1A", "tolerance", note="in-band neutral grey, below blue, above red"),
+}
+
+# The in-band colour of the tolerance scheme, and where on CET_D1A its signal colours come from.
+TOLERANCE_NEUTRAL = (0.80, 0.80, 0.80)
+TOLERANCE_BELOW, TOLERANCE_ABOVE = (0.0, 0.32), (0.68, 1.0)  # far end first / band end first
+
+
+def colormap(name: str) -> tuple[matplotlib.colors.Colormap, MapEntry]:
+    """The matplotlib colormap behind one of our names or any colorcet/matplotlib name."""
+    entry = MAPS.get(name) or MapEntry(name, "custom")
+    cmap = colorcet.cm.get(entry.source)
+    if cmap is None:
+        try:
+            cmap = matplotlib.colormaps[entry.source]
+        except KeyError:
+            raise PresetError(
+                f"color.map: unknown colour map {name!r}; ours are {', '.join(MAPS)}, or any colorcet/matplotlib name"
+            ) from None
+    return cmap, entry
+
+
+def sample_map(name: str, t: np.ndarray) -> np.ndarray:
+    """(N,) positions in [0, 1] -> (N, 3) sRGB in [0, 1], within the map's span."""
+    cmap, entry = colormap(name)
+    lo, hi = entry.span
+    return np.asarray(cmap(lo + (hi - lo) * np.clip(t, 0, 1)))[:, :3]
+
+
+# --- CIELAB (D65, sRGB): the standard formulas, checked in the tests against published values --------
+
+
+def srgb_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) sRGB in [0, 1] -> (..., 3) CIELAB (L* 0..100) under D65."""
+    rgb = np.asarray(rgb, dtype=float)
+    linear = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    m = np.array(
+        [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]]
+    )
+    xyz = linear @ m.T / np.array([0.95047, 1.0, 1.08883])
+    eps, kappa = 216 / 24389, 24389 / 27
+    f = np.where(xyz > eps, np.cbrt(xyz), (kappa * xyz + 16) / 116)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
+
+
+def delta_e(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """CIE76 colour difference between sRGB colours a (N, 3) and b (M, 3): (N, M)."""
+    la, lb = srgb_to_lab(np.atleast_2d(a)), srgb_to_lab(np.atleast_2d(b))
+    return np.linalg.norm(la[:, None, :] - lb[None, :, :], axis=-1)
+
+
+def single_color(scale_colors: np.ndarray, neutral_map: str = "neutral", min_delta_e: float = 30.0) -> np.ndarray:
+    """A colour for geometry drawn in one colour, far (CIELAB) from every colour of the active scale.
+
+    A neutral colour (from ``neutral_map``) when one is at least ``min_delta_e`` from the whole scale,
+    else the sRGB colour farthest from it. Returns (3,) sRGB in [0, 1].
+    """
+    neutral = sample_map(neutral_map, np.linspace(0, 1, 33))
+    nearest = delta_e(neutral, scale_colors).min(axis=1)
+    if nearest.max() >= min_delta_e:
+        return neutral[int(np.argmax(nearest))]
+    axis = np.linspace(0, 1, 17)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    return grid[int(np.argmax(delta_e(grid, scale_colors).min(axis=1)))]
+
+
+# --- stepped scales -----------------------------------------------------------------------------------
+
+
+@dataclass
+class ColorScale:
+    """A stepped colour scale: step k covers [edges[k], edges[k+1]) and has colour colors[k].
+
+    Attributes
+    ----------
+    name : the map name; kind : its MapEntry kind
+    edges : (S+1,) float64, increasing, in distance units
+    colors : (S, 3) float64 sRGB in [0, 1]
+    ticks : (T,) round values inside [edges[0], edges[-1]] for the legend
+    below, above : int, how many shown values lie below / above the range (clipped to the end steps)
+    """
+
+    name: str
+    kind: str
+    edges: np.ndarray
+    colors: np.ndarray
+    ticks: np.ndarray
+    below: int = 0
+    above: int = 0
+
+    @property
+    def low(self) -> float:
+        return float(self.edges[0])
+
+    @property
+    def high(self) -> float:
+        return float(self.edges[-1])
+
+    @property
+    def steps(self) -> int:
+        return len(self.colors)
+
+    def step(self, values: np.ndarray) -> np.ndarray:
+        """(N,) distances -> (N,) int step index, clipped to the end steps; -1 for NaN."""
+        values = np.asarray(values, dtype=float)
+        index = np.clip(np.searchsorted(self.edges, values, side="right") - 1, 0, self.steps - 1)
+        return np.where(np.isnan(values), -1, index)
+
+    def with_map(self, name: str) -> ColorScale:
+        """The same steps coloured by another map (e.g. the glyphs' map)."""
+        if name == self.name:
+            return self
+        colors = _step_colors(name, self.edges)
+        return ColorScale(name, colormap(name)[1].kind, self.edges, colors, self.ticks, self.below, self.above)
+
+
+def nice_range(low: float, high: float, ticks: int, symmetric: bool = False) -> np.ndarray:
+    """Round tick values whose first and last enclose [low, high]."""
+    if not high > low:
+        pad = max(abs(high), 1e-12) * 0.5 if high else 1.0
+        low, high = low - pad, high + pad
+    values = MaxNLocator(nbins=ticks, steps=[1, 2, 2.5, 5, 10], symmetric=symmetric).tick_values(low, high)
+    spacing = values[1] - values[0]
+    # the locator rounds its ends to within floating-point noise: widen by a whole step where it fell short
+    if values[0] > low:
+        values = np.concatenate([[values[0] - spacing], values])
+    if values[-1] < high:
+        values = np.concatenate([values, [values[-1] + spacing]])
+    if symmetric:
+        half = np.ceil(max(-values[0], values[-1]) / spacing - 1e-9)
+        values = spacing * np.arange(-half, half + 1)
+    return values
+
+
+def build_scale(
+    name: str,
+    values: np.ndarray,
+    *,
+    range_: str | tuple[float, float] = "auto",
+    steps: int = 16,
+    ticks: int = 5,
+    signed: bool = False,
+    band: tuple[float, float] | None = None,
+) -> ColorScale:
+    """The stepped scale for the distances ``values`` that will be shown.
+
+    ``range_``: "auto" (the data, from 0 when unsigned), "symmetric" (about zero) or a fixed (low, high).
+    Automatic ranges are widened to round ticks, so the legend always covers the data; a fixed range that
+    doesn't is recorded in ``below`` / ``above``. The tolerance map needs ``band`` = (lower, upper).
+    """
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    data_low, data_high = (float(values.min()), float(values.max())) if len(values) else (0.0, 1.0)
+    _, entry = colormap(name)
+    if entry.kind == "tolerance":
+        if band is None:
+            raise PresetError("color.map: 'tolerance' colours by the tolerance band; set tolerance.lower/upper")
+        data_low, data_high = min(data_low, band[0]), max(data_high, band[1])
+    if not signed and range_ == "auto":
+        data_low = min(0.0, data_low)
+    if isinstance(range_, str):
+        if range_ == "symmetric":
+            m = max(abs(data_low), abs(data_high))
+            data_low, data_high = -m, m
+        tick_values = nice_range(data_low, data_high, ticks, symmetric=range_ == "symmetric")
+        low, high = float(tick_values[0]), float(tick_values[-1])
+    else:
+        low, high = float(range_[0]), float(range_[1])
+        tick_values = nice_range(low, high, ticks)
+    slack = 1e-12 * abs(high - low)
+    tick_values = tick_values[(tick_values >= low - slack) & (tick_values <= high + slack)]
+    if entry.kind == "tolerance":
+        edges, colors = _tolerance_steps(low, high, band, steps)
+    else:
+        edges = np.linspace(low, high, steps + 1)
+        colors = _step_colors(name, edges)
+    below, above = int((values < low).sum()), int((values > high).sum())
+    return ColorScale(name, entry.kind, edges, colors, tick_values, below, above)
+
+
+def _step_colors(name: str, edges: np.ndarray) -> np.ndarray:
+    _, entry = colormap(name)
+    if entry.kind == "tolerance":
+        raise PresetError("color.glyph_map: 'tolerance' is a scheme for the surface map, not a glyph map")
+    centers = (edges[:-1] + edges[1:]) / 2
+    return sample_map(name, (centers - edges[0]) / (edges[-1] - edges[0]))
+
+
+def _tolerance_steps(low: float, high: float, band: tuple[float, float], steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """One neutral in-band step; the other steps split between below and above by length, signal colours."""
+    lower, upper = max(band[0], low), min(band[1], high)
+    spans = np.array([lower - low, high - upper])
+    out = max(steps - 1, 0)
+    counts = np.zeros(2, dtype=int)
+    if spans.sum() > 0:
+        counts = np.floor(out * spans / spans.sum()).astype(int)
+        counts[(spans > 0) & (counts == 0)] = 1
+        counts[np.argmax(spans)] += max(out - counts.sum(), 0)
+    cmap, _ = colormap("tolerance")
+    below_edges = np.linspace(low, lower, counts[0] + 1)[:-1] if counts[0] else np.empty(0)
+    above_edges = np.linspace(upper, high, counts[1] + 1)[1:] if counts[1] else np.empty(0)
+    edges = np.concatenate([below_edges, [lower, upper], above_edges])
+    below = np.asarray(cmap(np.linspace(*TOLERANCE_BELOW, counts[0])))[:, :3] if counts[0] else np.empty((0, 3))
+    above = np.asarray(cmap(np.linspace(*TOLERANCE_ABOVE, counts[1])))[:, :3] if counts[1] else np.empty((0, 3))
+    return edges, np.vstack([below, [TOLERANCE_NEUTRAL], above])

@@ -1,0 +1,82 @@
+"""The exports hook: every artifact the preset asks for, written next to ``summary.json``.
+
+Every colour-coded artifact ships with ``legend.png``: it is written first, whenever any export is, and
+the OBJ, GLB and preview carry the legend inside themselves as well.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .export_modern import write_glb, write_ply
+from .export_obj import write_obj
+from .legend import legend_quads, write_caption_texture, write_legend_png
+from .load import Surface
+from .presets import Preset
+from .render import write_histograms, write_preview
+from .results import DirectionResult
+from .visual_scene import plan_picture
+
+CONTENT_TYPES = {".obj": "model/obj", ".mtl": "model/mtl", ".png": "image/png", ".svg": "image/svg+xml",
+                 ".ply": "application/x-ply", ".glb": "model/gltf-binary"}
+LEGEND, CAPTIONS = "legend.png", "legend_captions.png"
+
+
+def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference: Surface, actual: Surface,
+                  results: dict[str, DirectionResult]) -> list[dict]:
+    """Write the formats in ``preset.export.formats``; record what was written in ``summary["picture"]``.
+
+    Returns
+    -------
+    list of {name, size, content_type}, one per file written
+    """
+    out_dir = Path(out_dir)
+    formats = list(dict.fromkeys(preset.export.formats))
+    if not formats:
+        return []
+    picture = plan_picture(summary, preset, reference, actual, results)
+    written: list[Path] = []
+    excluded_label = "excluded / context" if picture.any_excluded else "context"
+    has_single = picture.any_excluded or any(not p.coloured for p in picture.parts)
+    write_legend_png(out_dir / LEGEND, picture.scale, picture.text,
+                     (picture.single, excluded_label) if has_single else None)
+    written.append(out_dir / LEGEND)
+    legend = legend_quads(picture.scale, picture.bounds, with_swatch=picture.any_excluded)
+    if "obj" in formats or "glb" in formats:
+        write_caption_texture(out_dir / CAPTIONS, picture.scale, picture.text,
+                              "excluded" if picture.any_excluded else None)
+        written.append(out_dir / CAPTIONS)
+    info = picture.info
+    if "obj" in formats:
+        if info["obj"]["fits"]:
+            info["obj"].update(write_obj(out_dir, picture, legend, CAPTIONS, info["obj"]["transparency"]))
+            written += [out_dir / "scene.obj", out_dir / "scene.mtl"]
+        else:
+            info["obj"]["skipped"] = True
+            summary.setdefault("warnings", []).append("OBJ not written: " + "; ".join(info["obj"]["reasons"]))
+    if "ply" in formats:
+        info["ply"] = {}
+        for part in picture.parts:
+            if part.coloured:
+                info["ply"][part.role] = write_ply(out_dir / f"{part.role}.ply", picture, part, LEGEND)
+                written.append(out_dir / f"{part.role}.ply")
+    if "glb" in formats:
+        info["glb"] = write_glb(out_dir / "scene.glb", picture, legend, out_dir / CAPTIONS, LEGEND)
+        written.append(out_dir / "scene.glb")
+    if "png" in formats:
+        write_preview(out_dir / "preview.png", picture, _title(summary, preset))
+        written.append(out_dir / "preview.png")
+    if "histogram" in formats:
+        written += write_histograms(out_dir / "histogram", summary, picture, info["glyphs"]["directions"]
+                                    or list(results))
+    if info["glyphs"]["written"] < info["glyphs"]["requested_per_direction"] * len(info["glyphs"]["directions"]):
+        summary.setdefault("warnings", []).append("fewer glyphs than asked: " + "; ".join(info["glyphs"]["reasons"]))
+    info["legend"] = LEGEND
+    summary["picture"] = info
+    return [{"name": p.name, "size": p.stat().st_size, "content_type": CONTENT_TYPES[p.suffix]} for p in written]
+
+
+def _title(summary: dict, preset: Preset) -> str:
+    inputs = summary.get("inputs", {})
+    names = [Path(str(inputs.get(r, {}).get("path", r))).name for r in ("reference", "actual")]
+    return f"{names[1]} against {names[0]}  ·  preset {preset.name}"

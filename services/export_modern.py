@@ -1,0 +1,161 @@
+"""Binary PLY (per-vertex colour + distance) and glTF 2.0 binary (vertex colours, proper alpha)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pygltflib as gl
+from plyfile import PlyData, PlyElement
+
+from .legend import LegendGeometry
+from .visual_scene import Part, Picture
+
+
+def _rgba8(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    return np.round(np.column_stack([rgb, alpha]) * 255).astype(np.uint8)
+
+
+def vertex_rgba(picture: Picture, part: Part) -> np.ndarray:
+    """(V, 4) uint8 per-vertex colour of a part: the step of the vertex's own distance (PLY)."""
+    step = picture.scale.step(part.vertex_distance) if part.coloured else np.full(len(part.vertices), -1)
+    rgb = np.where(step[:, None] >= 0, picture.scale.colors[np.maximum(step, 0)], picture.single)
+    alpha = np.ones(len(part.vertices))
+    if not part.coloured and len(part.face_alpha):
+        alpha[:] = part.face_alpha[0]
+    return _rgba8(rgb, alpha)
+
+
+def write_ply(path: Path, picture: Picture, part: Part, legend_name: str) -> dict:
+    """Binary little-endian PLY of one surface: x y z, red green blue alpha, distance (and quality, the same
+    scalar under the name MeshLab colours by); faces when it has any."""
+    rgba = vertex_rgba(picture, part)
+    dtype = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+             ("alpha", "u1"), ("distance", "f4"), ("quality", "f4")]
+    vertex = np.empty(len(part.vertices), dtype=dtype)
+    for i, axis in enumerate("xyz"):
+        vertex[axis] = part.vertices[:, i]
+    for i, channel in enumerate(("red", "green", "blue", "alpha")):
+        vertex[channel] = rgba[:, i]
+    vertex["distance"] = vertex["quality"] = part.vertex_distance
+    elements = [PlyElement.describe(vertex, "vertex")]
+    if part.faces is not None and len(part.faces):
+        face = np.empty(len(part.faces), dtype=[("vertex_indices", "i4", (3,))])
+        face["vertex_indices"] = part.faces
+        elements.append(PlyElement.describe(face, "face"))
+    comments = [f"Abstand {part.role}: distance = {picture.text.label}, NaN where excluded",
+                f"legend {legend_name}: range {picture.scale.low:g} .. {picture.scale.high:g}"]
+    PlyData(elements, text=False, byte_order="<", comments=comments).write(str(path))
+    return {"vertices": len(part.vertices), "faces": 0 if part.faces is None else len(part.faces)}
+
+
+class _Glb:
+    """Accumulates buffer views and accessors into one binary buffer."""
+
+    def __init__(self) -> None:
+        self.blob = bytearray()
+        self.gltf = gl.GLTF2(asset=gl.Asset(version="2.0", generator="Abstand"), scene=0)
+
+    def view(self, data: bytes, target: int | None = None) -> int:
+        while len(self.blob) % 4:
+            self.blob += b"\0"
+        self.gltf.bufferViews.append(gl.BufferView(buffer=0, byteOffset=len(self.blob), byteLength=len(data),
+                                                   target=target))
+        self.blob += data
+        return len(self.gltf.bufferViews) - 1
+
+    def accessor(self, array: np.ndarray, kind: str, component: int, target: int | None,
+                 normalized: bool = False, bounds: bool = False) -> int:
+        view = self.view(np.ascontiguousarray(array).tobytes(), target)
+        acc = gl.Accessor(bufferView=view, componentType=component, count=len(array), type=kind,
+                          normalized=normalized or None)
+        if bounds:
+            acc.min, acc.max = array.min(axis=0).tolist(), array.max(axis=0).tolist()
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+    def material(self, name: str, blend: bool, texture: int | None = None) -> int:
+        pbr = gl.PbrMetallicRoughness(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0, roughnessFactor=1.0)
+        if texture is not None:
+            pbr.baseColorTexture = gl.TextureInfo(index=texture)
+        self.gltf.materials.append(gl.Material(name=name, pbrMetallicRoughness=pbr, doubleSided=True,
+                                               alphaMode=gl.BLEND if blend else gl.OPAQUE))
+        return len(self.gltf.materials) - 1
+
+    def mesh(self, name: str, positions, rgba=None, indices=None, mode: int = gl.TRIANGLES, material=None,
+             extra: dict | None = None) -> None:
+        attributes = gl.Attributes(POSITION=self.accessor(positions.astype(np.float32), gl.VEC3, gl.FLOAT,
+                                                          gl.ARRAY_BUFFER, bounds=True))
+        if rgba is not None:
+            attributes.COLOR_0 = self.accessor(rgba, gl.VEC4, gl.UNSIGNED_BYTE, gl.ARRAY_BUFFER, normalized=True)
+        for key, (array, kind) in (extra or {}).items():
+            setattr(attributes, key, self.accessor(array, kind, gl.FLOAT, gl.ARRAY_BUFFER))
+        primitive = gl.Primitive(attributes=attributes, mode=mode, material=material)
+        if indices is not None:
+            primitive.indices = self.accessor(indices.astype(np.uint32).ravel(), gl.SCALAR, gl.UNSIGNED_INT,
+                                              gl.ELEMENT_ARRAY_BUFFER)
+        self.gltf.meshes.append(gl.Mesh(name=name, primitives=[primitive]))
+        self.gltf.nodes.append(gl.Node(name=name, mesh=len(self.gltf.meshes) - 1))
+
+    def save(self, path: Path, extras: dict) -> None:
+        self.gltf.scenes = [gl.Scene(nodes=list(range(len(self.gltf.nodes))))]
+        self.gltf.asset.extras = extras
+        self.gltf.buffers = [gl.Buffer(byteLength=len(self.blob))]
+        self.gltf.set_binary_blob(bytes(self.blob))
+        self.gltf.save_binary(str(path))
+
+
+def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png: Path, legend_name: str) -> dict:
+    """One node per surface (faces unwelded so each keeps its colour step, as in the OBJ), the glyphs, and the
+    legend (colour quads plus the caption texture). Custom attributes: ``_DISTANCE`` (each vertex's distance),
+    ``_FACE_DISTANCE`` (what its face is coloured by) and ``_EXCLUDED`` (1 where the vertex has no distance)."""
+    glb = _Glb()
+    nodes = {}
+    for part in picture.parts:
+        rgb = np.where(part.face_step[:, None] >= 0, picture.scale.colors[np.maximum(part.face_step, 0)],
+                       picture.single)
+        if part.faces is None:
+            rgba = vertex_rgba(picture, part)
+            material = glb.material(part.role, blend=bool((rgba[:, 3] < 255).any()))
+            glb.mesh(part.role, part.vertices, rgba, mode=gl.POINTS, material=material)
+        elif len(part.faces):
+            corners = part.faces.ravel()
+            rgba = np.repeat(_rgba8(rgb, part.face_alpha), 3, axis=0)
+            material = glb.material(part.role, blend=bool((part.face_alpha < 1).any()))
+            extra = {}
+            if part.coloured:  # glTF forbids NaN: excluded vertices get 0 and _EXCLUDED = 1
+                distance = part.vertex_distance[corners]
+                extra = {"_DISTANCE": (np.nan_to_num(distance, nan=0.0).astype(np.float32), gl.SCALAR),
+                         "_EXCLUDED": (np.isnan(distance).astype(np.float32), gl.SCALAR),
+                         # the value the face is coloured by (see visual_scene.face_distances)
+                         "_FACE_DISTANCE": (np.repeat(np.nan_to_num(part.face_distance, nan=0.0), 3)
+                                            .astype(np.float32), gl.SCALAR)}
+            glb.mesh(part.role, part.vertices[corners], rgba, np.arange(len(corners)), material=material,
+                     extra=extra)
+        nodes[part.role] = len(glb.gltf.nodes) - 1
+    glyphs = picture.glyphs
+    if len(glyphs.start):
+        vertices, faces = glyphs.mesh()
+        per_glyph = len(vertices) // len(glyphs.start)
+        rgba = np.repeat(_rgba8(picture.glyph_scale.colors[glyphs.step], np.ones(len(glyphs.step))), per_glyph, axis=0)
+        glb.mesh("glyphs", vertices, rgba, faces, material=glb.material("glyphs", blend=False))
+    bar = np.repeat(_rgba8(picture.scale.colors, np.ones(picture.scale.steps)), 4, axis=0)
+    quads = [legend.bar_quads]
+    vertices, colours = [legend.bar_vertices], [bar]
+    if legend.swatch_vertices is not None:
+        vertices.append(legend.swatch_vertices)
+        colours.append(np.repeat(_rgba8(picture.single[None], np.ones(1)), 4, axis=0))
+        quads.append(np.arange(4)[None] + len(legend.bar_vertices))
+    quads = np.vstack(quads)
+    triangles = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    glb.mesh("legend", np.vstack(vertices), np.vstack(colours), triangles, material=glb.material("legend", False))
+    image_view = glb.view(caption_png.read_bytes())
+    glb.gltf.images.append(gl.Image(bufferView=image_view, mimeType="image/png"))
+    glb.gltf.samplers.append(gl.Sampler(magFilter=gl.LINEAR, minFilter=gl.LINEAR))
+    glb.gltf.textures.append(gl.Texture(source=0, sampler=0))
+    uv = np.column_stack([legend.caption_uv[:, 0], 1 - legend.caption_uv[:, 1]]).astype(np.float32)  # glTF: v down
+    glb.mesh("legend_captions", legend.caption_vertices, None, np.array([[0, 1, 2], [0, 2, 3]]),
+             material=glb.material("legend_captions", False, texture=0), extra={"TEXCOORD_0": (uv, gl.VEC2)})
+    glb.save(path, {"legend": legend_name, "range": [picture.scale.low, picture.scale.high],
+                    "units": picture.text.units, "title": picture.text.title})
+    return {"nodes": [n.name for n in glb.gltf.nodes]}

@@ -1,0 +1,138 @@
+"""Wavefront OBJ + MTL in the subset every importer reads: no vertex colours, one material per colour step
+and opacity, faces grouped (``g``) by role and histogram bin, the legend built from the same materials."""
+
+from __future__ import annotations
+
+import io
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .legend import LegendGeometry
+from .transparency import edge_quads
+from .visual_scene import Picture
+
+CAPTION_MATERIAL = "legend_captions"
+
+
+def material_name(step: int, alpha: float, prefix: str = "step") -> str:
+    """``step003_a100``: colour step and opacity in percent; ``single_a015`` for single-colour geometry."""
+    head = "single" if step < 0 else f"{prefix}{step:03d}"
+    return f"{head}_a{int(round(alpha * 100)):03d}"
+
+
+class _Writer:
+    """Collects vertices and faces (1-based OBJ indices) by group and material."""
+
+    def __init__(self) -> None:
+        self.vertices: list[np.ndarray] = []
+        self.count = 0
+        self.polygons: dict[str, dict[str, list[np.ndarray]]] = defaultdict(lambda: defaultdict(list))
+        self.triangles = 0
+
+    def add_vertices(self, points: np.ndarray) -> int:
+        offset = self.count
+        self.vertices.append(np.asarray(points, dtype=float))
+        self.count += len(points)
+        return offset + 1
+
+    def add_faces(self, group: str, material: str, faces: np.ndarray) -> None:
+        if len(faces):
+            self.polygons[group][material].append(faces)
+            self.triangles += len(faces) * (faces.shape[1] - 2)
+
+
+def write_obj(out_dir: Path, picture: Picture, legend: LegendGeometry, caption_png: str,
+              mode: str, stem: str = "scene") -> dict:
+    """Write ``stem.obj`` and ``stem.mtl``; return counts as written (for the summary and the tests).
+
+    ``mode`` is the OBJ's transparency: "alpha" (materials with d/Tr), "wireframe" (edge quads, opaque
+    materials) or "none".
+    """
+    w = _Writer()
+    materials: dict[str, tuple[np.ndarray, float]] = {}
+
+    def material(step: int, alpha: float, colors: np.ndarray, prefix: str = "step") -> str:
+        name = material_name(step, alpha, prefix)
+        materials[name] = (picture.single if step < 0 else colors[step], alpha)
+        return name
+
+    for part in picture.parts:
+        if part.faces is None or not len(part.faces):
+            continue
+        base = w.add_vertices(part.vertices)
+        alpha = np.ones(len(part.faces)) if mode == "none" else part.face_alpha
+        translucent = (alpha > 0) & (alpha < 1)
+        for g in np.unique(part.face_group):
+            in_group = part.face_group == g
+            for step in np.unique(part.face_step[in_group]):
+                for a in np.unique(alpha[in_group & (part.face_step == step)]):
+                    chosen = in_group & (part.face_step == step) & (alpha == a)
+                    if a <= 0:
+                        continue
+                    if mode == "wireframe" and translucent[chosen].all():
+                        quad_vertices, quads, _ = edge_quads(part.vertices, part.faces[chosen], alpha[chosen])
+                        name = material(int(step), 1.0, picture.scale.colors)
+                        w.add_faces(part.groups[g], name, quads + w.add_vertices(quad_vertices))
+                    else:
+                        name = material(int(step), float(a), picture.scale.colors)
+                        w.add_faces(part.groups[g], name, part.faces[chosen] + base)
+
+    glyphs = picture.glyphs
+    if len(glyphs.start):
+        vertices, faces = glyphs.mesh()
+        base = w.add_vertices(vertices)
+        per = len(faces) // len(glyphs.start)
+        same = picture.glyph_scale.name == picture.scale.name
+        for g in np.unique(glyphs.group):
+            for step in np.unique(glyphs.step[glyphs.group == g]):
+                rows = np.flatnonzero((glyphs.group == g) & (glyphs.step == step))
+                face_rows = (rows[:, None] * per + np.arange(per)).ravel()
+                name = material(int(step), 1.0, picture.glyph_scale.colors, "step" if same else "glyph")
+                w.add_faces(glyphs.groups[g], name, faces[face_rows] + base)
+
+    base = w.add_vertices(legend.bar_vertices)
+    for k, quad in enumerate(legend.bar_quads):
+        w.add_faces("legend", material(k, 1.0, picture.scale.colors), quad[None] + base)
+    if legend.swatch_vertices is not None:
+        base = w.add_vertices(legend.swatch_vertices)
+        w.add_faces("legend", material(-1, 1.0, picture.scale.colors), np.arange(4)[None] + base)
+    caption_base = w.add_vertices(legend.caption_vertices)
+    w.triangles += 2
+
+    obj, mtl = out_dir / f"{stem}.obj", out_dir / f"{stem}.mtl"
+    with open(obj, "w") as f:
+        f.write("# Abstand distance scene: groups by role and histogram bin, one material per colour step\n")
+        f.write(f"mtllib {mtl.name}\n")
+        np.savetxt(f, np.vstack(w.vertices), fmt="v %.9g %.9g %.9g")
+        np.savetxt(f, legend.caption_uv, fmt="vt %.6g %.6g")
+        counts: dict[str, dict[str, int]] = {}  # polygons as written, by group and material
+        triangles: dict[str, int] = defaultdict(int)  # what an importer makes of them, by material
+        for group, by_material in w.polygons.items():
+            f.write(f"g {group}\n")
+            counts[group] = {}
+            for name, chunks in by_material.items():
+                for faces in chunks:
+                    f.write(f"usemtl {name}\n")
+                    np.savetxt(f, faces, fmt="f" + " %d" * faces.shape[1])
+                    triangles[name] += len(faces) * (faces.shape[1] - 2)
+                counts[group][name] = sum(len(c) for c in chunks)
+        f.write(f"g legend_captions\nusemtl {CAPTION_MATERIAL}\n")
+        f.write("f " + " ".join(f"{caption_base + i}/{i + 1}" for i in range(4)) + "\n")
+        counts["legend_captions"] = {CAPTION_MATERIAL: 1}
+        triangles[CAPTION_MATERIAL] += 2
+    _write_mtl(mtl, materials, caption_png)
+    return {"groups": counts, "material_triangles": dict(triangles),
+            "materials": sorted(materials) + [CAPTION_MATERIAL], "triangles": w.triangles,
+            "vertices": w.count, "transparency": mode}
+
+
+def _write_mtl(path: Path, materials: dict[str, tuple[np.ndarray, float]], caption_png: str) -> None:
+    text = io.StringIO()
+    text.write("# Abstand materials: Kd = colour step, d = opacity (Tr = 1 - d for importers that read Tr)\n")
+    for name, (rgb, alpha) in sorted(materials.items()):
+        text.write(f"\nnewmtl {name}\nKa 0 0 0\nKd {rgb[0]:.6f} {rgb[1]:.6f} {rgb[2]:.6f}\nKs 0 0 0\n"
+                   f"d {alpha:.4f}\nTr {1 - alpha:.4f}\nillum 1\n")
+    text.write(f"\nnewmtl {CAPTION_MATERIAL}\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nd 1\nTr 0\nillum 1\nmap_Kd {caption_png}\n")
+    path.write_text(text.getvalue())

@@ -1,0 +1,150 @@
+"""Pictures without a GPU or display: the histogram (PNG + SVG) and a rendered preview with its legend.
+
+The preview is a painter's-algorithm render (faces sorted back to front, drawn by Pillow with alpha
+blending, supersampled), so it needs neither OpenGL nor a display.
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from PIL import Image, ImageDraw  # noqa: E402
+
+from .legend import _colorbar  # noqa: E402
+from .visual_scene import Picture  # noqa: E402
+
+SUPERSAMPLE = 2
+
+
+def write_histograms(stem: Path, summary: dict, picture: Picture, directions: list[str]) -> list[Path]:
+    """``stem.png`` and ``stem.svg``: one panel per direction, bars coloured with the surface's scale."""
+    fig, axes = plt.subplots(len(directions), 1, figsize=(7, 2.8 * len(directions) + 0.6), squeeze=False,
+                             constrained_layout=True)
+    for ax, name in zip(axes[:, 0], directions, strict=True):
+        d = summary["directions"][name]
+        edges = np.asarray(d["histogram"]["edges"], dtype=float)
+        counts = np.asarray(d["histogram"]["counts"], dtype=float)
+        centers = (edges[:-1] + edges[1:]) / 2
+        colours = picture.scale.colors[picture.scale.step(centers)]
+        ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color=colours, edgecolor="0.3", lw=0.4)
+        ax.set_xlim(edges[0], edges[-1])
+        ax.set_ylabel("samples")
+        positive = counts[counts > 0]
+        if len(positive) and positive.max() > 100 * positive.min():
+            ax.set_yscale("log")  # tails (the worst deviations) stay visible beside the peak
+            ax.set_ylabel("samples (log)")
+        ax.set_title(name.replace("_", " "), fontsize=10, loc="left")
+        excluded = {k: v for k, v in d.get("excluded", {}).items() if v}
+        text = f"n = {d['count']:,}   mean {d['mean']:.4g}   rms {d['rms']:.4g}   max {d['max']:.4g}"
+        if excluded:
+            text += "\nexcluded: " + ", ".join(f"{k} {v:,}" for k, v in excluded.items())
+        ax.set_title(text, fontsize=7.5, loc="right")
+        tol = summary.get("preset", {}).get("tolerance")
+        if tol:
+            ax.axvspan(tol["lower"], tol["upper"], color="0.5", alpha=0.12, lw=0, label="tolerance band")
+            ax.legend(fontsize=7, loc="upper left")
+    axes[-1, 0].set_xlabel(picture.text.label + (f"   [{picture.text.note}]" if picture.text.note else ""))
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
+    fig.savefig(paths[0], dpi=150)
+    fig.savefig(paths[1])
+    plt.close(fig)
+    return paths
+
+
+def _view(points: np.ndarray) -> np.ndarray:
+    """A 3/4 view: rotate 35 degrees about y, then 20 degrees about x (y up, looking down -z)."""
+    a, b = np.radians(-35), np.radians(20)
+    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    return points @ (rx @ ry).T
+
+
+def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image.Image:
+    """The coloured scene (surfaces and glyphs) shaded, on white, as an RGB image."""
+    triangles, colours = [], []
+    for part in picture.parts:
+        if part.faces is None or not len(part.faces):
+            continue
+        step = part.face_step
+        rgb = np.where(step[:, None] >= 0, picture.scale.colors[np.maximum(step, 0)], picture.single)
+        triangles.append(part.vertices[part.faces])
+        colours.append(np.column_stack([rgb, part.face_alpha]))
+    if len(picture.glyphs.start):
+        vertices, faces = picture.glyphs.mesh()
+        per = len(faces) // len(picture.glyphs.start)
+        triangles.append(vertices[faces])
+        colours.append(np.column_stack([np.repeat(picture.glyph_scale.colors[picture.glyphs.step], per, axis=0),
+                                        np.ones(len(faces))]))
+    clouds = [p for p in picture.parts if p.faces is None]
+    if not triangles and not clouds:
+        return Image.new("RGB", size, "white")
+    tri = _view(np.concatenate(triangles).reshape(-1, 3)).reshape(-1, 3, 3) if triangles else np.empty((0, 3, 3))
+    rgba = np.concatenate(colours) if colours else np.empty((0, 4))
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    light = np.array([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0])
+    shade = 0.3 + 0.7 * np.abs(normal @ light)  # two-sided: open scans show their back faces
+    rgb = np.clip(rgba[:, :3] * shade[:, None], 0, 1)
+    # a point cloud's points are drawn as dots (a "triangle" of three equal corners), sorted with the faces
+    for part in clouds:
+        step = picture.scale.step(part.vertex_distance)
+        dots = np.where(step[:, None] >= 0, picture.scale.colors[np.maximum(step, 0)], picture.single)
+        tri = np.concatenate([tri, np.repeat(_view(part.vertices)[:, None], 3, axis=1)])
+        rgb = np.concatenate([rgb, dots])
+        rgba = np.concatenate([rgba, np.ones((len(dots), 4))])
+    w, h = size[0] * SUPERSAMPLE, size[1] * SUPERSAMPLE
+    xy = tri[..., :2]
+    low, high = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
+    scale = 0.9 * min(w / max(high[0] - low[0], 1e-300), h / max(high[1] - low[1], 1e-300))
+    centre = (low + high) / 2
+    pixels = (xy - centre) * scale * np.array([1, -1]) + np.array([w / 2, h / 2])
+    order = np.argsort(tri[..., 2].mean(axis=1))  # farthest (most negative z) first
+    image = Image.new("RGB", (w, h), "white")
+    draw = ImageDraw.Draw(image, "RGBA")
+    colour8 = np.round(np.column_stack([rgb, rgba[:, 3]]) * 255).astype(int)
+    dot = 1.5 * SUPERSAMPLE
+    for i in order:
+        if colour8[i, 3] == 0:
+            continue
+        if (tri[i, 0] == tri[i, 1]).all():
+            x, y = pixels[i, 0]
+            draw.ellipse([x - dot, y - dot, x + dot, y + dot], fill=tuple(colour8[i]))
+        else:
+            draw.polygon([tuple(p) for p in pixels[i]], fill=tuple(colour8[i]))
+    return image.resize(size, Image.LANCZOS)
+
+
+def write_preview(path: Path, picture: Picture, title: str) -> None:
+    """The render with its legend beside it, headless."""
+    image = render_image(picture)
+    fig = plt.figure(figsize=(10.5, 6.6), dpi=110)
+    ax = fig.add_axes([0.0, 0.02, 0.8, 0.9])
+    ax.imshow(np.asarray(image))
+    ax.set_axis_off()
+    cax = fig.add_axes([0.84, 0.18, 0.03, 0.56])
+    _colorbar(fig, cax, picture.scale, picture.text)
+    fig.text(0.82, 0.93, textwrap.fill(picture.text.title, 24), fontsize=10, weight="bold", va="top")
+    if picture.text.note:
+        lines = [textwrap.fill(n, 34) for n in picture.text.note.split("; ")]
+        fig.text(0.82, 0.855, "\n".join(lines), fontsize=6.5, va="top")
+    if picture.any_excluded or any(not p.coloured for p in picture.parts):
+        fig.patches.append(plt.Rectangle((0.84, 0.08), 0.03, 0.04, transform=fig.transFigure,
+                                         color=picture.single, ec="k", lw=0.5))
+        fig.text(0.88, 0.1, _single_label(picture), fontsize=7.5, va="center")
+    fig.text(0.01, 0.96, title, fontsize=10)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _single_label(picture: Picture) -> str:
+    labels = [f"{p.role} (context)" for p in picture.parts if not p.coloured]
+    if picture.any_excluded:
+        labels.append("excluded")
+    return "\n".join(labels)
+

@@ -1,0 +1,90 @@
+"""The service's configuration: one pydantic-settings object read from ``ABSTAND_*`` environment variables.
+
+The API, the worker and ``abstand serve`` read the same object, so one environment configures all three.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from pydantic import Field, ValidationError, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from .errors import AbstandInputError
+
+DEFAULT_TENANT = "default"
+
+
+class Settings(BaseSettings):
+    """Every knob of the job service; each field is ``ABSTAND_<NAME>`` in the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="ABSTAND_", extra="ignore")
+
+    broker_url: str = Field("redis://127.0.0.1:6379/0", description="Celery broker; Redis (or memory:// for serve).")
+    redis_url: str | None = Field(None, description="Live job state and heartbeats; default: broker_url.")
+    queue: str = Field("abstand", description="Celery queue the API submits to and the worker consumes.")
+    storage_url: str = Field("file://./abstand-data", description="file:///path or s3://bucket/prefix.")
+    s3_endpoint_url: str | None = Field(None, description="S3 endpoint (MinIO, SeaweedFS, ...); None = AWS.")
+    s3_public_endpoint_url: str | None = Field(
+        None, description="Endpoint that clients reach, used to sign artifact URLs; default: s3_endpoint_url."
+    )
+    s3_region: str = "us-east-1"
+    s3_access_key_id: str | None = Field(None, description="None = boto3's default credential chain.")
+    s3_secret_access_key: str | None = None
+    presign_expires: int = Field(3600, ge=1, description="Lifetime of presigned artifact URLs (s).")
+
+    api_keys: str = Field("", description="'key1:tenant-a,key2:tenant-b'; empty = auth off (logged loudly).")
+    max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1, description="Largest request body accepted (bytes).")
+
+    soft_time_limit: int = Field(1800, ge=1, description="A job past this many seconds fails with the reason.")
+    hard_time_limit: int = Field(1860, ge=1, description="The worker child is killed past this (s).")
+    visibility_timeout: int = Field(3600, ge=1, description="Redis redelivers an unacked job after this (s).")
+    max_deliveries: int = Field(3, ge=1, description="Starts of one job whose worker died before it fails.")
+    heartbeat_interval: float = Field(5.0, gt=0, description="A running job renews its lease this often (s).")
+    heartbeat_timeout: float = Field(30.0, gt=0, description="A lease not renewed for this long = worker dead.")
+    watchdog_interval: float = Field(10.0, gt=0, description="How often each worker looks for dead jobs (s).")
+    progress_interval: float = Field(0.5, gt=0, description="Progress is written at most this often (s).")
+    storage_attempts: int = Field(4, ge=1, description="Tries of one storage call before the job fails.")
+    storage_backoff: float = Field(1.0, ge=0, description="First retry delay (s); doubles each try.")
+    record_ttl: int = Field(7 * 24 * 3600, ge=60, description="Live job records in Redis expire after (s).")
+
+    @model_validator(mode="after")
+    def _limits_ordered(self) -> Settings:
+        if not self.soft_time_limit < self.hard_time_limit:
+            raise ValueError("ABSTAND_SOFT_TIME_LIMIT must be below ABSTAND_HARD_TIME_LIMIT")
+        # Redis redelivers an unacked message after the visibility timeout even while it still runs.
+        if not self.visibility_timeout > self.hard_time_limit:
+            raise ValueError("ABSTAND_VISIBILITY_TIMEOUT must exceed ABSTAND_HARD_TIME_LIMIT")
+        if not self.heartbeat_interval < self.heartbeat_timeout:
+            raise ValueError("ABSTAND_HEARTBEAT_INTERVAL must be below ABSTAND_HEARTBEAT_TIMEOUT")
+        self.tenants_by_key()
+        return self
+
+    def tenants_by_key(self) -> dict[str, str]:
+        """``{api_key: tenant}`` parsed from ``api_keys``; empty when auth is off."""
+        mapping: dict[str, str] = {}
+        for item in filter(None, (part.strip() for part in self.api_keys.split(","))):
+            key, sep, tenant = item.partition(":")
+            if not sep or not key or not tenant or "/" in tenant or tenant in (".", ".."):
+                raise ValueError(f"ABSTAND_API_KEYS: {item!r} is not KEY:TENANT (tenant without '/')")
+            mapping[key] = tenant
+        return mapping
+
+    @property
+    def live_url(self) -> str:
+        return self.redis_url or self.broker_url
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process's settings, read from the environment once.
+
+    Raises :class:`AbstandInputError` naming the variable and the problem (the CLI's exit code 2).
+    """
+    try:
+        return Settings()
+    except ValidationError as exc:
+        problems = "; ".join(
+            (f"ABSTAND_{'_'.join(map(str, e['loc'])).upper()}: " if e["loc"] else "") + e["msg"].removeprefix(
+                "Value error, ") for e in exc.errors())
+        raise AbstandInputError(f"configuration: {problems}") from None

@@ -1,0 +1,272 @@
+"""Object storage behind one small interface: the local filesystem or S3-compatible storage (boto3).
+
+Keys are ``/``-separated paths relative to the store's root (``file:///srv/abstand`` or
+``s3://bucket/prefix``). Nothing here knows which S3 server it talks to.
+"""
+
+from __future__ import annotations
+
+import mimetypes
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path, PurePosixPath
+from typing import BinaryIO, Protocol
+from urllib.parse import unquote, urlparse
+
+from .errors import AbstandError, AbstandInputError
+
+# Types mimetypes does not know, or gets wrong for 3D data.
+CONTENT_TYPES = {
+    ".obj": "model/obj",
+    ".mtl": "model/mtl",
+    ".glb": "model/gltf-binary",
+    ".gltf": "model/gltf+json",
+    ".stl": "model/stl",
+    ".ply": "application/x-ply",
+    ".off": "application/octet-stream",
+    ".npz": "application/octet-stream",
+    ".npy": "application/octet-stream",
+    ".json": "application/json",
+    ".png": "image/png",
+    ".svg": "image/svg+xml",
+    ".csv": "text/csv",
+}
+
+
+class StorageError(AbstandError):
+    """The store could not be reached or refused a call; transient, worth retrying."""
+
+
+class ObjectNotFound(AbstandInputError):
+    """A key the user named does not exist: fix the job, don't retry."""
+
+    def __init__(self, key: str):
+        self.key = key
+        super().__init__(f"object {key!r} does not exist in the store")
+
+
+def content_type(name: str) -> str:
+    """The content type stored with an object named ``name``."""
+    suffix = PurePosixPath(name).suffix.lower()
+    return CONTENT_TYPES.get(suffix) or mimetypes.guess_type(name)[0] or "application/octet-stream"
+
+
+def check_key(key: str) -> str:
+    """Return ``key`` if it is a clean relative key, else raise :class:`AbstandInputError`."""
+    if not key or key.startswith("/") or "\\" in key or "\x00" in key:
+        raise AbstandInputError(f"{key!r} is not a valid object key (a relative path like 'tenant/scans/a.obj')")
+    parts = key.split("/")
+    if any(part in ("", ".", "..") for part in parts):
+        raise AbstandInputError(f"{key!r}: object keys may not contain '..', '.' or empty segments")
+    return key
+
+
+class Storage(Protocol):
+    url: str  # the store's root URI
+
+    def put_file(self, key: str, path: Path | BinaryIO) -> int: ...
+    def put_bytes(self, key: str, data: bytes) -> int: ...
+    def get_file(self, key: str, path: Path) -> None: ...
+    def get_bytes(self, key: str) -> bytes: ...
+    def open(self, key: str) -> BinaryIO: ...
+    def size(self, key: str) -> int | None: ...
+    def presigned_url(self, key: str, expires: int) -> str | None: ...
+    def check(self) -> None: ...
+    def key_from_uri(self, uri: str) -> str: ...
+
+
+@contextmanager
+def _reading(source):
+    """Open a path for reading, or use an open binary file (from its start) as it is."""
+    if hasattr(source, "read"):
+        source.seek(0)
+        yield source
+    else:
+        with open(source, "rb") as handle:
+            yield handle
+
+
+class FileStorage:
+    """A folder on the local filesystem (``file:///abs/path`` or ``file://./relative``)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root).resolve()
+        self.url = self.root.as_uri()
+
+    def _path(self, key: str) -> Path:
+        return self.root.joinpath(*check_key(key).split("/"))
+
+    def put_file(self, key: str, path: Path | BinaryIO) -> int:
+        def fill(out):
+            with _reading(path) as src:
+                shutil.copyfileobj(src, out, 1 << 20)
+
+        return self._write(key, fill)
+
+    def put_bytes(self, key: str, data: bytes) -> int:
+        return self._write(key, lambda out: out.write(data))
+
+    def _write(self, key: str, fill) -> int:
+        target = self._path(key)
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            # Write then rename, so a reader never sees half an object (the manifest marks completion).
+            fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".tmp-")
+            with os.fdopen(fd, "wb") as out:
+                fill(out)
+            os.replace(tmp, target)
+            return target.stat().st_size
+        except OSError as exc:
+            raise StorageError(f"cannot write {key!r} to {self.url}: {exc.strerror or exc}") from exc
+
+    def get_file(self, key: str, path: Path) -> None:
+        with self.open(key) as src, open(path, "wb") as out:
+            shutil.copyfileobj(src, out)
+
+    def get_bytes(self, key: str) -> bytes:
+        with self.open(key) as src:
+            return src.read()
+
+    def open(self, key: str) -> BinaryIO:
+        path = self._path(key)
+        if not path.is_file():
+            raise ObjectNotFound(key)
+        try:
+            return open(path, "rb")
+        except OSError as exc:
+            raise StorageError(f"cannot read {key!r} from {self.url}: {exc.strerror or exc}") from exc
+
+    def size(self, key: str) -> int | None:
+        path = self._path(key)
+        return path.stat().st_size if path.is_file() else None
+
+    def presigned_url(self, key: str, expires: int) -> str | None:
+        return None  # the API serves filesystem objects through its own route
+
+    def check(self) -> None:
+        if not (self.root.is_dir() and os.access(self.root, os.W_OK)):
+            try:
+                self.root.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StorageError(f"store {self.url} is not a writable folder: {exc}") from exc
+
+    def key_from_uri(self, uri: str) -> str:
+        parsed = urlparse(uri)
+        if parsed.scheme != "file" or parsed.netloc not in ("", "localhost"):
+            raise AbstandInputError(f"{uri!r} is not inside the store {self.url}")
+        path = unquote(parsed.path)
+        root = self.root.as_posix().rstrip("/") + "/"
+        if not path.startswith(root):
+            raise AbstandInputError(f"{uri!r} is not inside the store {self.url}")
+        return check_key(path[len(root):])
+
+
+class S3Storage:
+    """A bucket (and optional prefix) on S3-compatible storage, through boto3."""
+
+    def __init__(self, bucket: str, prefix: str, *, endpoint_url=None, public_endpoint_url=None,
+                 region="us-east-1", access_key_id=None, secret_access_key=None):
+        import boto3
+        from botocore.config import Config
+
+        self.bucket, self.prefix = bucket, prefix.strip("/")
+        self.url = f"s3://{bucket}/{self.prefix}".rstrip("/")
+        # s3v4: boto3 falls back to SigV2 for presigned URLs on a custom endpoint, which servers refuse.
+        # One try per call: the job retries with its own backoff (services.jobs.Retrying), one layer only.
+        config = Config(signature_version="s3v4", s3={"addressing_style": "path"}, connect_timeout=5,
+                        read_timeout=60, retries={"total_max_attempts": 1, "mode": "standard"})
+        session = boto3.session.Session(aws_access_key_id=access_key_id, aws_secret_access_key=secret_access_key,
+                                        region_name=region)
+        self.client = session.client("s3", endpoint_url=endpoint_url, config=config)
+        self.signer = (session.client("s3", endpoint_url=public_endpoint_url, config=config)
+                       if public_endpoint_url else self.client)
+
+    def _key(self, key: str) -> str:
+        check_key(key)
+        return f"{self.prefix}/{key}" if self.prefix else key
+
+    def _call(self, what: str, key: str, fn, *args, **kwargs):
+        from botocore.exceptions import BotoCoreError, ClientError
+
+        try:
+            return fn(*args, **kwargs)
+        except ClientError as exc:
+            code = exc.response.get("Error", {}).get("Code", "")
+            if code in ("NoSuchKey", "404", "NotFound"):
+                raise ObjectNotFound(key) from None
+            raise StorageError(f"{what} {key!r} on {self.url} failed: {code or exc}") from exc
+        except (BotoCoreError, OSError) as exc:
+            raise StorageError(f"{what} {key!r} on {self.url} failed: {exc}") from exc
+
+    def put_file(self, key: str, path: Path | BinaryIO) -> int:
+        with _reading(path) as body:
+            size = body.seek(0, os.SEEK_END)
+            body.seek(0)
+            return self._put(key, body, size)
+
+    def put_bytes(self, key: str, data: bytes) -> int:
+        return self._put(key, data, len(data))
+
+    def _put(self, key, body, size: int) -> int:
+        self._call("writing", key, self.client.put_object, Bucket=self.bucket, Key=self._key(key), Body=body,
+                   ContentType=content_type(key), ChecksumAlgorithm="SHA256")
+        return size
+
+    def get_file(self, key: str, path: Path) -> None:
+        with self.open(key) as body, open(path, "wb") as out:
+            shutil.copyfileobj(body, out, 1 << 20)
+
+    def get_bytes(self, key: str) -> bytes:
+        with self.open(key) as body:
+            return body.read()
+
+    def open(self, key: str) -> BinaryIO:
+        response = self._call("reading", key, self.client.get_object, Bucket=self.bucket, Key=self._key(key))
+        return response["Body"]
+
+    def size(self, key: str) -> int | None:
+        try:
+            head = self._call("checking", key, self.client.head_object, Bucket=self.bucket, Key=self._key(key))
+        except ObjectNotFound:
+            return None
+        return int(head["ContentLength"])
+
+    def presigned_url(self, key: str, expires: int) -> str | None:
+        return self.signer.generate_presigned_url(
+            "get_object", Params={"Bucket": self.bucket, "Key": self._key(key)}, ExpiresIn=expires
+        )
+
+    def check(self) -> None:
+        self._call("listing", "", self.client.list_objects_v2, Bucket=self.bucket, Prefix=self.prefix, MaxKeys=1)
+
+    def key_from_uri(self, uri: str) -> str:
+        parsed = urlparse(uri)
+        if parsed.scheme != "s3":
+            raise AbstandInputError(f"{uri!r} is not inside the store {self.url}")
+        if parsed.netloc != self.bucket:
+            raise AbstandInputError(f"{uri!r}: bucket {parsed.netloc!r} is not the store's bucket {self.bucket!r}")
+        path = unquote(parsed.path).lstrip("/")
+        base = f"{self.prefix}/" if self.prefix else ""
+        if not path.startswith(base):
+            raise AbstandInputError(f"{uri!r} is not inside the store {self.url}")
+        return check_key(path[len(base):])
+
+
+def open_storage(url: str, settings=None) -> Storage:
+    """The store named by ``url`` (``file://...`` or ``s3://bucket/prefix``); S3 options from ``settings``."""
+    parsed = urlparse(url)
+    if parsed.scheme == "file":
+        path = unquote(parsed.netloc + parsed.path) if parsed.netloc.startswith(".") else unquote(parsed.path)
+        return FileStorage(Path(path))
+    if parsed.scheme == "s3":
+        if not parsed.netloc:
+            raise ValueError(f"ABSTAND_STORAGE_URL {url!r}: name a bucket, s3://bucket/prefix")
+        options = {}
+        if settings is not None:
+            options = {"endpoint_url": settings.s3_endpoint_url, "public_endpoint_url": settings.s3_public_endpoint_url,
+                       "region": settings.s3_region, "access_key_id": settings.s3_access_key_id,
+                       "secret_access_key": settings.s3_secret_access_key}
+        return S3Storage(parsed.netloc, parsed.path, **options)
+    raise ValueError(f"ABSTAND_STORAGE_URL {url!r}: use file:///path or s3://bucket/prefix")

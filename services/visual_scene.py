@@ -1,0 +1,312 @@
+"""The picture's plan, shared by every export: which surface gets which colour, opacity and group.
+
+Per-vertex distances of a colour-coded surface come from the engine (``surface_distances``, the one code
+path for distances); a face takes the colour step of its vertices' mean distance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import distance as engine
+from .colors import ColorScale, build_scale, single_color
+from .glyphs import auto_radius, choose_samples, faces_per_glyph, glyph_mesh, plan_glyphs
+from .legend import LegendText
+from .load import Surface
+from .presets import Preset
+from .results import DirectionResult
+from .transparency import alpha_by_signed_distance, alpha_levels
+
+ROLE_DIRECTION = {"actual": "actual_to_reference", "reference": "reference_to_actual"}
+
+
+@dataclass
+class Part:
+    """One surface of the scene.
+
+    role : "reference" | "actual"; coloured : colour-coded by distance (else the single colour)
+    vertex_distance : (V,) float64, NaN where excluded or not coloured
+    face_distance, face_alpha : (F,) float64; face_step : (F,) int64, -1 = single colour
+    face_group : (F,) int64 into ``groups``
+    """
+
+    role: str
+    vertices: np.ndarray
+    faces: np.ndarray | None
+    coloured: bool
+    vertex_distance: np.ndarray
+    face_distance: np.ndarray
+    face_step: np.ndarray
+    face_alpha: np.ndarray
+    face_group: np.ndarray
+    groups: list[str]
+
+
+@dataclass
+class Glyphs:
+    """All glyphs of the scene: one closed prism per row of ``start``/``end``."""
+
+    start: np.ndarray
+    end: np.ndarray
+    distance: np.ndarray
+    step: np.ndarray
+    group: np.ndarray
+    groups: list[str]
+    sides: int
+    radius: float
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        return glyph_mesh(self.start, self.end, self.radius, self.sides)
+
+    @property
+    def face_count(self) -> int:
+        return len(self.start) * faces_per_glyph(self.sides)
+
+
+@dataclass
+class Picture:
+    parts: list[Part]
+    scale: ColorScale
+    glyph_scale: ColorScale
+    single: np.ndarray  # (3,) sRGB of single-colour geometry (context, excluded)
+    glyphs: Glyphs
+    text: LegendText
+    info: dict = field(default_factory=dict)
+
+    @property
+    def any_excluded(self) -> bool:
+        return any(p.coloured and (p.face_step < 0).any() for p in self.parts)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        points = np.vstack([p.vertices for p in self.parts])
+        return np.array([points.min(axis=0), points.max(axis=0)])
+
+
+def vertex_distances(surface: Surface, other: Surface, preset: Preset, upper: float | None) -> np.ndarray:
+    """(V,) distance of each vertex of ``surface`` to ``other`` as the preset measures, NaN where none."""
+    d = preset.distance
+    normals = _vertex_normals(surface) if d.cone_angle is not None else None
+    common = dict(signed=d.signed, query_normals=normals, cone_angle=d.cone_angle, max_distance=upper)
+    if other.is_point_cloud:
+        result = engine.sample_distances(surface.vertices, other.vertices, target_normals=other.point_normals, **common)
+    else:
+        result = engine.surface_distances(surface.vertices, other.vertices, other.faces, **common)
+    return np.asarray(result.distance, dtype=float)
+
+
+def _vertex_normals(surface: Surface) -> np.ndarray:
+    if surface.faces is None:
+        return surface.point_normals
+    import trimesh
+
+    return np.asarray(trimesh.Trimesh(surface.vertices, surface.faces, process=False).vertex_normals)
+
+
+def bounds_absolute(preset: Preset, reference: Surface, actual: Surface) -> tuple[float | None, float | None]:
+    """distance.lower/upper_bound in scene units (the pipeline's scale: reference diagonal, or both inputs')."""
+    d = preset.distance
+    factor = 1.0
+    if d.bounds_unit == "diagonal":
+        both = preset.scenario == "symmetric"
+        points = np.vstack([reference.vertices, actual.vertices]) if both else reference.vertices
+        factor = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    return (None if d.lower_bound is None else d.lower_bound * factor,
+            None if d.upper_bound is None else d.upper_bound * factor)
+
+
+def plan_picture(summary: dict, preset: Preset, reference: Surface, actual: Surface,
+                 results: dict[str, DirectionResult], *, face_budget: int | None = None) -> Picture:
+    """Decide colours, opacities, groups and glyphs for every export."""
+    surfaces = {"reference": reference, "actual": actual}
+    lower, upper = bounds_absolute(preset, reference, actual)
+    coloured_roles = ["actual"] + (["reference"] if preset.scenario == "symmetric" else [])
+    coloured_roles = [r for r in coloured_roles if ROLE_DIRECTION[r] in results]
+    distances = {}
+    for role in coloured_roles:
+        other = surfaces["reference" if role == "actual" else "actual"]
+        dist = vertex_distances(surfaces[role], other, preset, upper)
+        magnitude = np.abs(dist)
+        if lower is not None:
+            dist[magnitude < lower] = np.nan
+        if upper is not None:
+            dist[magnitude > upper] = np.nan
+        distances[role] = dist
+    shown_dirs = [ROLE_DIRECTION[r] for r in coloured_roles]
+    sample_values = [results[n].result.distance[results[n].kept] for n in shown_dirs]
+    scale = build_scale(
+        preset.color.map, np.concatenate(list(distances.values()) + sample_values),
+        range_=preset.color.range, steps=preset.color.steps, ticks=preset.legend.ticks, signed=preset.distance.signed,
+        band=None if preset.tolerance is None else (preset.tolerance.lower, preset.tolerance.upper),
+    )
+    glyph_scale = scale.with_map(preset.color.glyph_map or preset.color.map)
+    single = single_color(np.vstack([scale.colors, glyph_scale.colors]), preset.color.neutral_map)
+    levels = alpha_levels(preset.transparency.levels, preset.transparency.outside_alpha)
+    parts = []
+    for role in ("reference", "actual"):
+        surface = surfaces[role]
+        if role in distances:
+            parts.append(_coloured_part(role, surface, distances[role], scale, summary, preset, levels,
+                                        results[ROLE_DIRECTION[role]]))
+        else:
+            parts.append(_context_part(role, surface, preset))
+    text = legend_text(summary, preset, scale, faces=any(p.coloured and p.faces is not None for p in parts))
+    picture = Picture(parts, scale, glyph_scale, single, _no_glyphs(), text)
+    picture.info["obj"] = obj_info = _obj_faces(picture, preset)
+    if face_budget is None:
+        face_budget = preset.export.polygon_budget - obj_info["surface_faces"] - obj_info["legend_faces"]
+    picture.glyphs, picture.info["glyphs"] = _glyphs(summary, preset, results, shown_dirs, glyph_scale, picture,
+                                                    face_budget)
+    picture.info["color"] = {"map": scale.name, "range": [scale.low, scale.high], "steps": scale.steps,
+                             "clipped_below": scale.below, "clipped_above": scale.above,
+                             "single_color": [round(float(c), 4) for c in single]}
+    return picture
+
+
+def _faces(surface: Surface) -> np.ndarray:
+    return surface.faces if surface.faces is not None else np.empty((0, 3), dtype=np.int64)
+
+
+def face_distances(faces: np.ndarray, vertex_distance: np.ndarray, result: DirectionResult) -> np.ndarray:
+    """(F,) the distance of largest magnitude measured on each face: at its vertices and at its kept samples.
+
+    A face's colour must show the worst deviation on it: a simplified surface has its vertices on the
+    original, so their distances alone would paint every face as a perfect fit (NaN: nothing measured).
+    """
+    candidates = [vertex_distance[faces[:, i]] for i in range(3)]
+    on_face = result.kept & (result.samples.face >= 0)
+    face, value = result.samples.face[on_face], result.result.distance[on_face]
+    worst = np.full(len(faces), np.nan)
+    order = np.lexsort((np.abs(value), face))  # by face, then magnitude: each face's last is its worst
+    face, value = face[order], value[order]
+    last = np.flatnonzero(np.r_[face[1:] != face[:-1], True]) if len(face) else np.empty(0, dtype=int)
+    worst[face[last]] = value[last]
+    candidates.append(worst)
+    stacked = np.stack(candidates, axis=1)
+    magnitude = np.where(np.isnan(stacked), -1.0, np.abs(stacked))
+    pick = np.take_along_axis(stacked, np.argmax(magnitude, axis=1)[:, None], axis=1)[:, 0]
+    return pick
+
+
+def _coloured_part(role, surface, dist, scale, summary, preset, levels, result) -> Part:
+    faces = _faces(surface)
+    face_distance = face_distances(faces, dist, result) if len(faces) else np.empty(0)
+    step = scale.step(face_distance)
+    alpha = np.ones(len(faces))
+    if preset.transparency.mode != "none" and preset.transparency.by_signed_distance:
+        alpha = alpha_by_signed_distance(face_distance, levels, max(scale.high, 0.0))
+    edges = np.asarray(summary["directions"][ROLE_DIRECTION[role]]["histogram"]["edges"], dtype=float)
+    bins = len(edges) - 1
+    index = np.searchsorted(edges, face_distance, side="right") - 1
+    index[face_distance == edges[-1]] = bins - 1  # the last bin is closed, as numpy's histogram
+    width = len(str(bins))
+    groups = [f"{role}_bin{k:0{width}d}" for k in range(bins)] + [f"{role}_below_histogram",
+                                                                    f"{role}_above_histogram", f"{role}_excluded"]
+    group = np.where(index < 0, bins, np.where(index >= bins, bins + 1, index))
+    group[np.isnan(face_distance)] = bins + 2
+    return Part(role, surface.vertices, surface.faces, True, dist, face_distance, step, alpha, group, groups)
+
+
+def _context_part(role, surface, preset) -> Part:
+    faces = _faces(surface)
+    alpha = preset.transparency.reference_alpha if preset.transparency.mode != "none" else 1.0
+    nan_v, nan_f = np.full(len(surface.vertices), np.nan), np.full(len(faces), np.nan)
+    return Part(role, surface.vertices, surface.faces, False, nan_v, nan_f, np.full(len(faces), -1),
+                np.full(len(faces), float(alpha)), np.zeros(len(faces), dtype=np.int64), [role])
+
+
+def _no_glyphs() -> Glyphs:
+    empty = np.empty((0, 3))
+    return Glyphs(empty, empty, np.empty(0), np.empty(0, int), np.empty(0, int), [], 3, 0.0)
+
+
+def surface_face_count(part: Part, mode: str) -> int:
+    """Triangles a part costs in the OBJ scene (a translucent triangle costs three quads, six triangles)."""
+    translucent = (part.face_alpha > 0) & (part.face_alpha < 1)
+    if mode == "wireframe":
+        return int((part.face_alpha >= 1).sum() + 6 * translucent.sum())
+    return int((part.face_alpha > 0).sum())
+
+
+def _obj_faces(picture: Picture, preset: Preset) -> dict:
+    """The OBJ scene's transparency mode and face counts before glyphs: wireframe falls back to alpha
+    when its quads don't fit the budget."""
+    budget = preset.export.polygon_budget
+    legend_faces = 2 * (picture.scale.steps + picture.any_excluded + 1)
+    mode, reasons = preset.transparency.mode, []
+    faces = sum(surface_face_count(p, mode) for p in picture.parts)
+    if mode == "wireframe" and faces + legend_faces > budget:
+        mode = "alpha"
+        faces = sum(surface_face_count(p, mode) for p in picture.parts)
+        reasons.append("transparency quads exceed export.polygon_budget: OBJ uses alpha (d/Tr) instead")
+    for part in picture.parts:
+        if part.faces is None:
+            reasons.append(f"{part.role} is a point cloud: not in the OBJ (importers rarely show OBJ points); "
+                           "its colours are in the PLY and the GLB")
+    fits = faces + legend_faces <= budget
+    if not fits:
+        reasons.append(f"the surfaces alone need {faces + legend_faces} faces, over export.polygon_budget={budget}")
+    return {"transparency": mode, "surface_faces": faces, "legend_faces": legend_faces, "fits": fits,
+            "reasons": reasons}
+
+
+def _glyphs(summary, preset, results, shown_dirs, glyph_scale, picture, face_budget):
+    g = preset.glyphs
+    info = {"requested_per_direction": g.count, "directions": shown_dirs, "shape": g.shape, "written": 0, "reasons": []}
+    if g.count == 0 or not shown_dirs:
+        return _no_glyphs(), info
+    candidates = {}
+    for name in shown_dirs:
+        r = results[name]
+        length = np.linalg.norm(r.result.closest - r.samples.points, axis=1)
+        candidates[name] = np.flatnonzero(r.kept & np.isfinite(length) & (length > 0))
+    budget = face_budget
+    plan = plan_glyphs(g.count * len(shown_dirs), sum(min(g.count, len(c)) for c in candidates.values()), g.sides,
+                       budget)
+    share = plan.count / max(sum(min(g.count, len(c)) for c in candidates.values()), 1)
+    diagonal = float(np.linalg.norm(np.subtract(*picture.bounds)))
+    lengths = np.concatenate([np.linalg.norm(results[n].result.closest[c] - results[n].samples.points[c], axis=1)
+                              for n, c in candidates.items()])
+    radius = g.radius or auto_radius(diagonal, float(np.median(lengths)) if len(lengths) else diagonal)
+    start, end, dist, step, group, groups = [], [], [], [], [], []
+    for name in shown_dirs:
+        r = results[name]
+        take = choose_samples(candidates[name], int(np.floor(min(g.count, len(candidates[name])) * share)),
+                              preset.sampling.seed)
+        edges = np.asarray(summary["directions"][name]["histogram"]["edges"], dtype=float)
+        d = r.result.distance[take]
+        index = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, len(edges) - 2)
+        centers = (edges[index] + edges[index + 1]) / 2  # a glyph is coloured like its histogram bin
+        width = len(str(len(edges) - 1))
+        names = [f"glyphs_{name}_bin{k:0{width}d}" for k in range(len(edges) - 1)]
+        start.append(r.samples.points[take])
+        end.append(r.result.closest[take])
+        dist.append(d)
+        step.append(glyph_scale.step(centers))
+        group.append(index + len(groups))
+        groups += names
+    glyphs = Glyphs(np.vstack(start), np.vstack(end), np.concatenate(dist), np.concatenate(step),
+                    np.concatenate(group), groups, plan.sides, radius)
+    info.update(written=len(glyphs.start), sides=plan.sides, radius=radius, reasons=plan.reasons,
+                faces=glyphs.face_count)
+    return glyphs, info
+
+
+def legend_text(summary: dict, preset: Preset, scale: ColorScale, faces: bool = True) -> LegendText:
+    """Title, units (the preset's, else the inputs' if they say, else 'input units') and sign convention."""
+    units = preset.legend.units
+    if not units:
+        declared = {v.get("units") for v in summary.get("inputs", {}).values() if isinstance(v, dict)} - {None, ""}
+        units = declared.pop() if len(declared) == 1 else "input units"
+    notes = ["a face shows the largest deviation measured on it"] if faces else []
+    if preset.distance.signed:
+        notes.append("+ outside, - inside the other surface")
+    if preset.tolerance is not None and scale.kind == "tolerance":
+        notes.append(f"grey: within [{preset.tolerance.lower:g}, {preset.tolerance.upper:g}]")
+    if preset.transparency.mode != "none" and preset.transparency.by_signed_distance:
+        notes.append("inside opaque, outside more transparent")
+    if scale.below or scale.above:
+        notes.append("values beyond the range in the end colours")
+    return LegendText(preset.legend.title, units, "; ".join(notes))

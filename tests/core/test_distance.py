@@ -1,0 +1,205 @@
+"""surface_distances (exact, unsigned) and sample_distances, checked against brute force and closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+
+from services.distance import sample_distances, surface_distances
+from services.errors import AbstandInputError
+
+# The unit cube [0, 1]^3, wound counter-clockwise seen from outside.
+CUBE = (
+    np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float),
+    np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+              [2, 3, 7], [2, 7, 6], [1, 2, 6], [1, 6, 5], [0, 4, 7], [0, 7, 3]]),
+)
+
+
+@pytest.fixture
+def cube():
+    return CUBE
+
+
+def _segment_distance(p, a, b):
+    """(N, F) distances from points p (N, 3) to segments a-b (F, 3)."""
+    d = b - a
+    dd = np.einsum("fj,fj->f", d, d)
+    s = np.einsum("nfj,fj->nf", p[:, None, :] - a[None], d) / np.where(dd > 0, dd, 1.0)
+    s = np.clip(np.where(dd > 0, s, 0.0), 0.0, 1.0)
+    x = a[None] + s[..., None] * d[None]
+    return np.linalg.norm(p[:, None, :] - x, axis=2)
+
+
+def brute_distances(p, vertices, faces):
+    """All pairs: plane projection if it falls inside the triangle, else the nearest edge point."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    area2 = np.linalg.norm(n, axis=1)
+    unit = n / np.where(area2 > 0, area2, 1.0)[:, None]
+    h = np.einsum("nfj,fj->nf", p[:, None, :] - a[None], unit)
+    x = p[:, None, :] - h[..., None] * unit[None]
+    # inside test by the signs of the three sub-triangle normals
+    inside = np.broadcast_to(area2[None] > 0, h.shape).copy()
+    for u, v in ((a, b), (b, c), (c, a)):
+        inside &= np.einsum("nfj,fj->nf", np.cross(v[None] - u[None], x - u[None]), n) >= 0
+    edges = np.minimum(np.minimum(_segment_distance(p, a, b), _segment_distance(p, b, c)), _segment_distance(p, c, a))
+    return np.where(inside, np.abs(h), edges).min(axis=1)
+
+
+def test_random_triangle_soup_matches_brute_force():
+    rng = np.random.default_rng(1)
+    vertices = rng.random((60, 3))
+    faces = rng.integers(0, 60, (200, 3))
+    queries = rng.random((700, 3)) * 1.6 - 0.3
+    result = surface_distances(queries, vertices, faces)
+    np.testing.assert_allclose(result.distance, brute_distances(queries, vertices, faces), rtol=0, atol=1e-12)
+    # the reported point lies at the reported distance, on the reported triangle
+    np.testing.assert_allclose(np.linalg.norm(result.closest - queries, axis=1), result.distance, atol=1e-12)
+    on_face = [brute_distances(result.closest[i : i + 1], vertices, faces[result.index[i]][None])[0] for i in range(700)]
+    assert max(on_face) < 1e-12
+
+
+def test_degenerate_triangles_give_finite_exact_distances():
+    rng = np.random.default_rng(2)
+    vertices = np.vstack([rng.random((10, 3)), [[0, 0, 0], [1, 1, 1], [2, 2, 2], [0.5, 0.5, 0.5]]])
+    faces = np.array([[10, 11, 12], [10, 10, 10], [11, 11, 13], [10, 13, 11], [0, 1, 2], [3, 4, 5], [6, 6, 7]])
+    queries = rng.random((400, 3)) * 3 - 0.5
+    result = surface_distances(queries, vertices, faces)
+    assert np.isfinite(result.distance).all() and np.isfinite(result.closest).all()
+    np.testing.assert_allclose(result.distance, brute_distances(queries, vertices, faces), atol=1e-12)
+
+
+def test_only_degenerate_triangles():
+    vertices = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    result = surface_distances(np.array([[1.0, 1, 0], [3, 0, 0], [-1, 0, 0]]), vertices, np.array([[0, 1, 2]]))
+    np.testing.assert_allclose(result.distance, [1.0, 1.0, 1.0], atol=1e-15)
+
+
+def test_points_above_a_plane_are_at_their_height():
+    vertices = np.array([[-10.0, -10, 0], [10, -10, 0], [10, 10, 0], [-10, 10, 0]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    rng = np.random.default_rng(3)
+    queries = np.column_stack([rng.uniform(-9, 9, (500, 2)), rng.uniform(-5, 5, 500)])
+    result = surface_distances(queries, vertices, faces)
+    np.testing.assert_allclose(result.distance, np.abs(queries[:, 2]), atol=1e-13)
+    np.testing.assert_allclose(result.closest[:, :2], queries[:, :2], atol=1e-13)
+
+
+def test_cube_distances_inside_outside_and_in_corner_regions(cube):
+    vertices, faces = cube
+    queries = np.array([
+        [0.5, 0.5, 0.5],  # centre: 0.5 to every face
+        [0.2, 0.5, 0.6],  # inside: nearest face x=0
+        [1.3, 0.5, 0.5],  # outside a face
+        [1.3, 1.4, 0.5],  # outside an edge: sqrt(0.3^2 + 0.4^2)
+        [1.1, 1.2, -0.2],  # outside a corner: sqrt(0.1^2 + 0.2^2 + 0.2^2)
+        [-0.3, -0.4, 1.0],  # outside an edge, level with the top face
+    ])
+    expected = [0.5, 0.2, 0.3, 0.5, 0.3, 0.5]
+    np.testing.assert_allclose(surface_distances(queries, vertices, faces).distance, expected, atol=1e-15)
+
+
+def test_max_distance_leaves_farther_queries_without_partner(cube):
+    vertices, faces = cube
+    queries = np.array([[0.5, 0.5, 1.2], [0.5, 0.5, 1.5], [0.5, 0.5, 2.0], [0.5, 0.5, 1.25]])
+    result = surface_distances(queries, vertices, faces, max_distance=0.25)
+    np.testing.assert_allclose(result.distance[[0, 3]], [0.2, 0.25], atol=1e-15)
+    assert np.isnan(result.distance[[1, 2]]).all() and np.isnan(result.closest[[1, 2]]).all()
+    assert result.index.tolist()[1:3] == [-1, -1] and (result.index[[0, 3]] >= 0).all()
+
+
+def test_chunking_gives_identical_results():
+    rng = np.random.default_rng(4)
+    vertices, faces = rng.random((80, 3)), rng.integers(0, 80, (300, 3))
+    queries = rng.random((3000, 3))
+    whole = surface_distances(queries, vertices, faces, signed=True)
+    parts = surface_distances(queries, vertices, faces, signed=True, chunk_size=97)
+    np.testing.assert_array_equal(whole.distance, parts.distance)
+    np.testing.assert_array_equal(whole.closest, parts.closest)
+    np.testing.assert_array_equal(whole.index, parts.index)
+
+
+def test_progress_is_reported_per_chunk_and_reaches_one(cube):
+    seen = []
+    surface_distances(np.random.default_rng(5).random((1000, 3)), *cube, progress=seen.append, chunk_size=300)
+    assert seen == sorted(seen) and len(seen) == 4 and seen[-1] == 1.0
+
+
+def test_no_queries_give_empty_results(cube):
+    seen = []
+    result = surface_distances(np.zeros((0, 3)), *cube, signed=True, progress=seen.append)
+    assert result.distance.shape == (0,) and result.closest.shape == (0, 3) and result.index.shape == (0,)
+    assert seen == [1.0]
+    assert sample_distances(np.zeros((0, 3)), np.ones((4, 3))).distance.shape == (0,)
+
+
+def test_bad_arrays_are_refused_with_the_argument_named(cube):
+    vertices, faces = cube
+    with pytest.raises(AbstandInputError, match="queries"):
+        surface_distances(np.ones((3, 2)), vertices, faces)
+    with pytest.raises(AbstandInputError, match="queries.*NaN"):
+        surface_distances(np.array([[np.nan, 0, 0]]), vertices, faces)
+    with pytest.raises(AbstandInputError, match="faces"):
+        surface_distances(np.ones((3, 3)), vertices, faces + 8)
+    with pytest.raises(AbstandInputError, match="query_normals"):
+        surface_distances(np.ones((3, 3)), vertices, faces, cone_angle=30)
+
+
+@pytest.mark.parametrize("metric, name", [("euclidean", "euclidean"), ("maximum", "chebyshev"), ("sum", "cityblock")])
+def test_samples_mode_metrics_match_cdist(metric, name):
+    rng = np.random.default_rng(6)
+    queries, targets = rng.random((500, 3)), rng.random((800, 3))
+    result = sample_distances(queries, targets, metric=metric, chunk_size=128)
+    all_pairs = cdist(queries, targets, metric=name)
+    np.testing.assert_allclose(result.distance, all_pairs.min(axis=1), atol=1e-14)
+    np.testing.assert_allclose(all_pairs[np.arange(500), result.index], result.distance, atol=1e-14)
+    np.testing.assert_array_equal(result.closest, targets[result.index])
+
+
+def test_samples_mode_sign_and_max_distance():
+    targets = np.array([[0.0, 0, 0], [10, 0, 0]])
+    normals = np.array([[0.0, 0, 1], [0, 0, 1]])
+    queries = np.array([[0.0, 0, 0.5], [10, 0, -2], [5, 0, 40]])
+    result = sample_distances(queries, targets, signed=True, target_normals=normals, max_distance=2.0)
+    np.testing.assert_allclose(result.distance[:2], [0.5, -2.0])
+    assert np.isnan(result.distance[2]) and result.index.tolist() == [0, 1, -1]
+
+
+def test_samples_mode_cone_finds_the_nearest_target_inside_the_cone():
+    rng = np.random.default_rng(7)
+    queries, targets = rng.random((300, 3)), rng.random((2000, 3))
+    normals = rng.normal(size=(300, 3))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    result = sample_distances(queries, targets, query_normals=normals, cone_angle=10.0)
+    w = targets[None] - queries[:, None]
+    length = np.linalg.norm(w, axis=2)
+    in_cone = np.abs(np.einsum("ntj,nj->nt", w, normals)) >= np.cos(np.radians(10.0)) * length
+    expected = np.where(in_cone, length, np.inf).min(axis=1)
+    expected[np.isinf(expected)] = np.nan
+    np.testing.assert_allclose(result.distance, expected, atol=1e-14)
+    assert np.isnan(expected).sum() < 30  # most queries find a partner: the search doubled k as needed
+
+
+def test_real_mesh_matches_brute_force(meshes_dir):
+    import trimesh
+
+    mesh = trimesh.load(meshes_dir / "fandisk.obj", process=True)
+    vertices, faces = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
+    rng = np.random.default_rng(8)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    queries = np.vstack([rng.uniform(lo, hi, (150, 3)), vertices[rng.integers(0, len(vertices), 150)] + 1e-3])
+    result = surface_distances(queries, vertices, faces)
+    expected = np.concatenate([brute_distances(part, vertices, faces) for part in np.array_split(queries, 10)])
+    np.testing.assert_allclose(result.distance, expected, atol=1e-12 * mesh.scale)
+
+
+def test_many_coincident_triangles_keep_the_tree_correct():
+    rng = np.random.default_rng(9)
+    base = rng.random((3, 3))
+    vertices = np.vstack([np.tile(base, (500, 1)), rng.random((30, 3))])
+    faces = np.vstack([np.arange(1500).reshape(-1, 3), 1500 + rng.integers(0, 30, (20, 3))])
+    queries = rng.random((300, 3)) * 2 - 0.5
+    result = surface_distances(queries, vertices, faces)
+    np.testing.assert_allclose(result.distance, brute_distances(queries, vertices, faces), atol=1e-12)

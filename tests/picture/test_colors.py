@@ -1,0 +1,154 @@
+"""Colour maps keep their perceptual promises in CIELAB; scales cover the data with round ticks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.colors import MAPS, build_scale, delta_e, sample_map, single_color, srgb_to_lab
+from services.errors import PresetError
+from services.presets import BUILTIN_DIR, Color, resolve
+
+# Published CIELAB (D65) values of sRGB colours (Lindbloom's calculator; also what colorspacious gives).
+KNOWN_LAB = [
+    ((1, 0, 0), (53.2408, 80.0925, 67.2032)),
+    ((0, 1, 0), (87.7347, -86.1827, 83.1793)),
+    ((0, 0, 1), (32.2970, 79.1875, -107.8602)),
+    ((1, 1, 1), (100.0, 0.0, 0.0)),
+    ((0.5, 0.5, 0.5), (53.3890, 0.0, 0.0)),
+]
+
+
+def lightness(name: str, n: int) -> np.ndarray:
+    return srgb_to_lab(sample_map(name, np.linspace(0, 1, n)))[:, 0]
+
+
+def kinds(*wanted: str) -> list[str]:
+    return [name for name, entry in MAPS.items() if entry.kind in wanted]
+
+
+@pytest.mark.parametrize("rgb, lab", KNOWN_LAB)
+def test_srgb_to_lab_matches_published_values(rgb, lab):
+    assert np.allclose(srgb_to_lab(np.array(rgb, dtype=float)), lab, atol=2e-3)
+
+
+@pytest.mark.parametrize("name", kinds("sequential", "neutral"))
+def test_sequential_maps_rise_strictly_in_lightness(name):
+    # 64 steps: the finest scale whose steps are distinct entries of a 256-entry table over the map's span
+    assert (np.diff(lightness(name, 64)) > 0).all()
+    assert lightness(name, 64)[-1] - lightness(name, 64)[0] > 50
+
+
+@pytest.mark.parametrize("name", kinds("isoluminant"))
+def test_isoluminant_maps_keep_lightness_nearly_constant(name):
+    values = lightness(name, 256)
+    assert values.max() - values.min() < 1.0
+    chroma = np.hypot(*srgb_to_lab(sample_map(name, np.linspace(0, 1, 256)))[:, 1:].T)
+    assert chroma.min() > 10  # isoluminant, but still colour: the hue carries the distance
+
+
+@pytest.mark.parametrize("name", kinds("diverging"))
+def test_diverging_maps_rise_to_a_light_centre_and_fall_symmetrically(name):
+    values = lightness(name, 65)
+    assert (np.diff(values[:33]) > 0).all() and (np.diff(values[32:]) < 0).all()
+    assert abs(values[0] - values[-1]) < 3
+
+
+def test_neutral_map_has_no_signal_colours():
+    chroma = np.hypot(*srgb_to_lab(sample_map("neutral", np.linspace(0, 1, 64)))[:, 1:].T)
+    assert chroma.max() < 1
+
+
+def test_rainbow_is_offered_but_never_a_default():
+    assert "rainbow" in MAPS
+    assert Color().map != "rainbow"
+    for path in BUILTIN_DIR.glob("*.json"):
+        preset = resolve(path.stem)
+        assert MAPS[preset.color.map].kind != "rainbow"
+        assert json.loads(path.read_text()).get("color", {}).get("map") != "rainbow"
+
+
+def test_default_unsigned_map_is_black_body():
+    assert MAPS[Color().map].source == "CET_L3"
+
+
+def test_unknown_map_is_an_error_naming_the_key():
+    with pytest.raises(PresetError, match=r"color\.map: unknown colour map 'no-such-map'"):
+        build_scale("no-such-map", np.array([0.0, 1.0]))
+
+
+def test_any_colorcet_or_matplotlib_name_is_accepted():
+    assert build_scale("bmy", np.array([0.0, 1.0])).steps == 16
+    assert build_scale("magma", np.array([0.0, 1.0])).steps == 16
+
+
+@pytest.mark.parametrize("name", [n for n, e in MAPS.items() if e.kind != "tolerance"])
+def test_single_colour_is_far_from_every_colour_of_the_scale(name):
+    scale = build_scale(name, np.linspace(-1, 2, 50), steps=32, signed=True)
+    colour = single_color(scale.colors)
+    nearest = delta_e(colour[None], scale.colors).min()
+    assert nearest >= 30
+    # without the preference for a neutral colour: farther than 99% of all sRGB colours
+    farthest = delta_e(single_color(scale.colors, min_delta_e=np.inf)[None], scale.colors).min()
+    rng = np.random.default_rng(0)
+    others = delta_e(rng.random((2000, 3)), scale.colors).min(axis=1)
+    assert farthest >= np.quantile(others, 0.99) and farthest >= nearest
+
+
+def test_single_colour_is_neutral_when_a_neutral_colour_is_far_enough():
+    colour = single_color(build_scale("black-body", np.array([0.0, 1.0])).colors)
+    assert np.hypot(*srgb_to_lab(colour)[1:]) < 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=40),
+    st.sampled_from(["auto", "symmetric"]),
+    st.integers(2, 64),
+    st.booleans(),
+)
+def test_automatic_range_covers_the_data_with_round_ticks(values, range_, steps, signed):
+    values = np.asarray(values) if signed else np.abs(values)
+    scale = build_scale("diverging", values, range_=range_, steps=steps, signed=signed)
+    assert scale.low <= values.min() and scale.high >= values.max()
+    assert scale.below == scale.above == 0
+    assert len(scale.edges) == steps + 1 and (np.diff(scale.edges) > 0).all()
+    if range_ == "symmetric":
+        assert scale.low == -scale.high
+    spacing = np.diff(scale.ticks)
+    assert np.allclose(spacing, spacing[0])
+    mantissa = spacing[0] / 10 ** np.floor(np.log10(spacing[0]))
+    assert any(np.isclose(mantissa, m) for m in (1, 2, 2.5, 5, 10))
+    assert np.allclose(scale.ticks / spacing[0], np.round(scale.ticks / spacing[0]))
+    assert scale.ticks[0] >= scale.low - 1e-9 and scale.ticks[-1] <= scale.high + 1e-9
+
+
+def test_fixed_range_counts_values_beyond_it():
+    scale = build_scale("black-body", np.array([-1.0, 0.1, 0.5, 2.0, 3.0]), range_=(0.0, 1.0))
+    assert (scale.low, scale.high, scale.below, scale.above) == (0.0, 1.0, 1, 2)
+    assert scale.step(np.array([-5.0, 5.0, np.nan])).tolist() == [0, scale.steps - 1, -1]
+
+
+def test_tolerance_scheme_is_neutral_in_band_and_signal_colours_outside():
+    scale = build_scale("tolerance", np.array([-0.5, 0.05, 0.9]), range_="auto", steps=9, signed=True,
+                        band=(-0.1, 0.1))
+    inside = scale.step(np.array([-0.09, 0.0, 0.09]))
+    assert len(set(inside.tolist())) == 1
+    lab = srgb_to_lab(scale.colors)
+    k = inside[0]
+    assert np.hypot(*lab[k, 1:]) < 1  # grey
+    assert -0.1 in scale.edges and 0.1 in scale.edges
+    below, above = lab[:k], lab[k + 1:]
+    assert len(below) and len(above) and len(below) + len(above) == 8
+    assert (below[:, 2] < -10).all()  # blue: b* negative
+    assert (above[:, 1] > 10).all()  # red: a* positive
+    assert (np.diff(below[:, 0]) > 0).all() and (np.diff(above[:, 0]) < 0).all()  # darker farther out
+
+
+def test_tolerance_map_without_a_band_is_an_error():
+    with pytest.raises(PresetError, match="tolerance"):
+        build_scale("tolerance", np.array([0.0, 1.0]), signed=True)

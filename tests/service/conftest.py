@@ -1,0 +1,94 @@
+"""The service stack for the tests: redis-server, SeaweedFS behind a fault proxy, a worker and the API.
+
+Session-scoped: started once, stopped at the end. Fault tests that kill workers build their own
+workers and API on a queue of their own (see test_faults.py).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import httpx
+import pytest
+from service_stack import (
+    BUCKET,
+    MESHES,
+    FaultProxy,
+    Redis,
+    SeaweedFS,
+    api_process,
+    service_env,
+    wait_worker_ready,
+    worker_process,
+)
+
+
+@pytest.fixture(scope="session")
+def stack_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("stack")
+
+
+@pytest.fixture(scope="session")
+def redis_server(stack_dir):
+    server = Redis(stack_dir).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def seaweed(stack_dir):
+    server = SeaweedFS(stack_dir).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def proxy(seaweed):
+    fault_proxy = FaultProxy(seaweed.s3_port)
+    yield fault_proxy
+    fault_proxy.close()
+
+
+@pytest.fixture(scope="session")
+def s3(seaweed):
+    """A boto3 client straight to SeaweedFS (not through the proxy), to lay out and inspect objects."""
+    return seaweed.client()
+
+
+@pytest.fixture(scope="session")
+def stored_meshes(s3, meshes_dir) -> dict[str, str]:
+    """The shared meshes under tenant-a's prefix, plus a corrupt one: {file name: job key}."""
+    keys = {}
+    for name in MESHES:
+        s3.upload_file(str(meshes_dir / name), BUCKET, f"svc/tenant-a/meshes/{name}")
+        keys[name] = f"tenant-a/meshes/{name}"
+    s3.put_object(Bucket=BUCKET, Key="svc/tenant-a/meshes/corrupt.obj", Body=b"v 0 0 zero\nf 1 2 3 4\n\x00\xff")
+    keys["corrupt.obj"] = "tenant-a/meshes/corrupt.obj"
+    s3.upload_file(str(meshes_dir / "fandisk.obj"), BUCKET, "svc/tenant-b/meshes/fandisk.obj")
+    return keys
+
+
+@pytest.fixture(scope="session")
+def env(redis_server, proxy) -> dict:
+    return service_env(redis_server.url, proxy.endpoint)
+
+
+@pytest.fixture(scope="session")
+def worker(env, stack_dir, stored_meshes):
+    proc = worker_process("worker", env, stack_dir, concurrency=2).start()
+    wait_worker_ready(proc)
+    yield proc
+    proc.stop()
+
+
+@pytest.fixture(scope="session")
+def api_url(env, stack_dir, worker):
+    proc, url = api_process(env, stack_dir)
+    yield url
+    proc.stop()
+
+
+@pytest.fixture()
+def client(api_url):
+    with httpx.Client(base_url=api_url, headers={"Authorization": "Bearer key-a"}, timeout=30) as c:
+        yield c

@@ -1,0 +1,222 @@
+"""Faults on the real stack: workers killed with kill -9, Redis stopped and started, storage cut off.
+
+These tests run their own API and workers on a queue of their own, so the session's worker never
+takes their jobs. The jobs here are a million samples (a few seconds), so there is a mid-job to hit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+import redis as redis_py
+from service_stack import BUCKET, api_process, service_env, wait_for, wait_job, wait_worker_ready, worker_process
+
+LONG = {"sampling": {"count": 1_000_000}, "export": {"formats": []}}
+QUEUE = "abstand-faults"
+
+
+@pytest.fixture(scope="module")
+def fault_env(redis_server, proxy):
+    return service_env(redis_server.url, proxy.endpoint, ABSTAND_QUEUE=QUEUE)
+
+
+@pytest.fixture(scope="module")
+def fault_api(fault_env, stack_dir, stored_meshes):
+    proc, url = api_process(fault_env, stack_dir, name="fault-api")
+    yield url
+    proc.stop()
+
+
+@pytest.fixture()
+def fclient(fault_api):
+    with httpx.Client(base_url=fault_api, headers={"Authorization": "Bearer key-a"}, timeout=30) as c:
+        yield c
+
+
+@pytest.fixture()
+def workers(fault_env, stack_dir):
+    """Start fault-test workers by name; all are stopped after the test."""
+    started = []
+
+    def start(name, **env_overrides):
+        proc = worker_process(name, dict(fault_env, **env_overrides), stack_dir, concurrency=1).start()
+        started.append(proc)
+        wait_worker_ready(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.stop()
+
+
+@pytest.fixture()
+def live(redis_server):
+    return redis_py.Redis(port=redis_server.port, decode_responses=True)
+
+
+def submit_long(client, stored_meshes, overrides=LONG) -> str:
+    response = client.post("/v1/jobs", json={"reference": stored_meshes["stanford-bunny.obj"],
+                                             "actual": stored_meshes["bunny-10pct.obj"], "overrides": overrides})
+    assert response.status_code == 202, response.text
+    return response.json()["id"]
+
+
+def wait_running(live, job_id, attempt=1, stages=None, timeout=60) -> dict:
+    """Wait (on Redis directly) until the job runs its ``attempt``-th start, optionally in one of ``stages``."""
+    def check():
+        record = live.hgetall(f"abstand:job:{job_id}")
+        if record.get("state") != "running" or int(record.get("attempts") or 0) != attempt:
+            return None
+        progress = json.loads(record.get("progress") or "{}")
+        return record if stages is None or progress.get("stage") in stages else None
+
+    return wait_for(check, timeout, f"job {job_id} running (attempt {attempt})", 0.02)
+
+
+def pid_of(record) -> int:
+    return int(record["worker"].split(":")[1])
+
+
+def parent_of(pid: int) -> int:
+    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+
+
+def ran_under(live, job_id, worker) -> bool:
+    """The job's last run was in a pool child of ``worker``."""
+    return parent_of(pid_of(live.hgetall(f"abstand:job:{job_id}"))) == worker.proc.pid
+
+
+@pytest.fixture(scope="module")
+def expected_long(meshes_dir, tmp_path_factory):
+    """What `abstand compare` gives for the long job's inputs, once."""
+    out = tmp_path_factory.mktemp("expected-long")
+    subprocess.run([sys.executable, "-m", "services.cli", "compare", str(meshes_dir / "stanford-bunny.obj"),
+                    str(meshes_dir / "bunny-10pct.obj"), "--set", "sampling.count=1000000", "--set",
+                    "export.formats=[]", "--out", str(out), "--quiet"], check=True, timeout=180)
+    return json.loads((out / "summary.json").read_text())
+
+
+def assert_finished_once(client, s3, live, job_id, expected, starts):
+    final = client.get(f"/v1/jobs/{job_id}").json()
+    assert final["state"] == "succeeded", final["error"]
+    assert final["summary"]["directions"] == expected["directions"]
+    assert final["attempts"] == starts
+    time.sleep(2)  # nothing runs it again afterwards
+    assert int(live.get(f"abstand:starts:{job_id}")) == starts
+    listing = s3.list_objects_v2(Bucket=BUCKET, Prefix=f"svc/tenant-a/jobs/{job_id}/")
+    names = sorted(item["Key"].rsplit(f"{job_id}/", 1)[1] for item in listing["Contents"])
+    assert names == ["artifacts/samples_actual_to_reference.npz", "artifacts/summary.json", "manifest.json"]
+
+
+def test_a_killed_pool_child_gives_the_job_to_another_child_and_it_finishes_once(
+        fclient, workers, live, stored_meshes, s3, expected_long):
+    worker = workers("w-child")
+    job_id = submit_long(fclient, stored_meshes)
+    record = wait_running(live, job_id, stages=("loading", "sampling", "distances"))
+    os.kill(pid_of(record), signal.SIGKILL)
+    killed = time.monotonic()
+    wait_job(fclient, job_id, timeout=60)
+    assert time.monotonic() - killed < 60
+    assert_finished_once(fclient, s3, live, job_id, expected_long, starts=2)
+    assert ran_under(live, job_id, worker)  # a fresh child of the same worker
+
+
+def test_a_worker_killed_whole_is_noticed_and_its_job_rerun_by_another_within_a_minute(
+        fclient, workers, live, stored_meshes, s3, expected_long):
+    first = workers("w-first")
+    job_id = submit_long(fclient, stored_meshes)
+    wait_running(live, job_id, stages=("loading", "sampling", "distances"))
+    first.kill_group()  # the worker and its pool children at once, as a host crash
+    killed = time.monotonic()
+    second = workers("w-second")
+    wait_job(fclient, job_id, timeout=90)
+    assert time.monotonic() - killed < 60
+    assert_finished_once(fclient, s3, live, job_id, expected_long, starts=2)
+    assert ran_under(live, job_id, second)
+
+
+def test_a_job_that_kills_its_worker_three_times_fails_with_that_reason(fclient, workers, live, stored_meshes):
+    workers("w-doomed")
+    job_id = submit_long(fclient, stored_meshes)
+    for attempt in (1, 2, 3):
+        os.kill(pid_of(wait_running(live, job_id, attempt=attempt)), signal.SIGKILL)
+    final = wait_job(fclient, job_id, timeout=60)[-1]
+    assert final["state"] == "failed"
+    assert final["error"]["type"] == "worker-lost"
+    assert "died 3 times" in final["error"]["detail"]
+    assert int(live.get(f"abstand:starts:{job_id}")) == 4  # the fourth start gave up at once
+
+
+def test_a_job_over_its_time_limit_fails_with_the_reason(fclient, workers, stored_meshes):
+    workers("w-hurried", ABSTAND_SOFT_TIME_LIMIT="1", ABSTAND_HARD_TIME_LIMIT="5")
+    final = wait_job(fclient, submit_long(fclient, stored_meshes), timeout=60)[-1]
+    assert final["state"] == "failed"
+    assert final["error"]["type"] == "time-limit"
+    assert "1 s" in final["error"]["detail"]
+
+
+def test_stopping_redis_gives_503_on_submit_keeps_serving_finished_jobs_and_queued_work_goes_on(
+        fclient, workers, redis_server, stored_meshes, fault_api):
+    fast = {"sampling": {"count": 20000}, "export": {"formats": []}}
+    worker = workers("w-before")
+    finished = wait_job(fclient, submit_long(fclient, stored_meshes, fast))[-1]
+    assert finished["state"] == "succeeded"
+    worker.stop()
+    queued = submit_long(fclient, stored_meshes, fast)  # no worker consumes the queue now
+    redis_server.stop()
+    try:
+        refused = fclient.post("/v1/jobs", json={"reference": stored_meshes["fandisk.obj"],
+                                                 "actual": stored_meshes["fandisk-20pct.obj"]})
+        assert refused.status_code == 503
+        assert refused.json()["type"] == "/problems/broker-unavailable"
+        served = fclient.get(f"/v1/jobs/{finished['id']}")
+        assert served.status_code == 200 and served.json()["summary"] == finished["summary"]
+        assert fclient.get(f"/v1/jobs/{queued}").status_code == 503  # unknown until Redis is back
+        assert httpx.get(f"{fault_api}/readyz").status_code == 503
+    finally:
+        redis_server.start()
+    workers("w-after")
+    final = wait_job(fclient, queued, timeout=60)[-1]
+    assert final["state"] == "succeeded", final["error"]
+    assert final["summary"]["directions"]["actual_to_reference"] == \
+        finished["summary"]["directions"]["actual_to_reference"]
+
+
+def test_storage_errors_on_upload_are_retried(fclient, workers, live, proxy, stored_meshes, s3):
+    workers("w-flaky")
+    job_id = submit_long(fclient, stored_meshes)
+    wait_running(live, job_id, stages=("distances",))
+    dropped = proxy.dropped
+    proxy.break_()
+    try:  # the store is unreachable until the worker has tried (and failed) to upload
+        wait_for(lambda: proxy.dropped > dropped, 30, "an upload attempt", 0.01)
+    finally:
+        proxy.broken = False
+    final = wait_job(fclient, job_id, timeout=60)[-1]
+    assert final["state"] == "succeeded", final["error"]
+    manifest = json.loads(s3.get_object(Bucket=BUCKET, Key=f"svc/tenant-a/jobs/{job_id}/manifest.json")["Body"].read())
+    assert manifest["storage_retries"] >= 1
+    summary = httpx.get(next(a["url"] for a in final["artifacts"] if a["name"] == "summary.json")).json()
+    assert summary == final["summary"]
+
+
+def test_storage_errors_that_persist_fail_the_job_clearly(fclient, workers, live, proxy, stored_meshes):
+    workers("w-cut-off")
+    job_id = submit_long(fclient, stored_meshes)
+    wait_running(live, job_id, stages=("distances",))
+    proxy.break_()
+    try:
+        wait_for(lambda: live.hget(f"abstand:job:{job_id}", "state") == "failed", 60, "the job to fail", 0.05)
+    finally:
+        proxy.broken = False
+    final = wait_job(fclient, job_id)[-1]
+    assert final["state"] == "failed"
+    assert final["error"]["type"] == "storage-unavailable"
+    assert "failed 3 times in a row" in final["error"]["detail"]

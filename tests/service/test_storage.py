@@ -1,0 +1,116 @@
+"""The storage interface, the same tests on the filesystem and on a real S3 server (SeaweedFS, SigV4)."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+from service_stack import BUCKET, S3_KEY, S3_SECRET
+
+from services import jobs
+from services.errors import AbstandInputError
+from services.settings import Settings
+from services.storage import FileStorage, ObjectNotFound, S3Storage, StorageError, open_storage
+
+
+@pytest.fixture(params=["file", "s3"])
+def store(request, tmp_path, seaweed):
+    if request.param == "file":
+        return FileStorage(tmp_path / "store")
+    prefix = f"unit-{time.monotonic_ns()}"
+    return S3Storage(BUCKET, prefix, endpoint_url=seaweed.endpoint, access_key_id=S3_KEY,
+                     secret_access_key=S3_SECRET)
+
+
+def test_objects_round_trip_from_bytes_files_and_open_handles(store, tmp_path):
+    source = tmp_path / "in.obj"
+    source.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert store.put_file("t/a/in.obj", source) == source.stat().st_size
+    with open(source, "rb") as handle:
+        assert store.put_file("t/a/again.obj", handle) == source.stat().st_size
+    assert store.put_bytes("t/a/b.json", b'{"x": 1}') == 8
+    out = tmp_path / "out.obj"
+    store.get_file("t/a/in.obj", out)
+    assert out.read_bytes() == source.read_bytes() == store.get_bytes("t/a/again.obj")
+    assert store.size("t/a/b.json") == 8 and store.size("t/a/none") is None
+    store.put_bytes("t/a/b.json", b"{}")  # deterministic names: a rewrite replaces
+    assert store.get_bytes("t/a/b.json") == b"{}"
+    store.check()
+
+
+def test_a_missing_object_is_an_input_error_naming_the_key(store):
+    with pytest.raises(ObjectNotFound, match="t/missing.obj"):
+        store.get_bytes("t/missing.obj")
+    assert issubclass(ObjectNotFound, AbstandInputError)
+
+
+@pytest.mark.parametrize("key", ["../x", "a/../b", "/abs", "a//b", "a/./b", "", "a\\b"])
+def test_unclean_keys_are_refused(store, key):
+    with pytest.raises(AbstandInputError):
+        store.put_bytes(key, b"x")
+
+
+def test_uris_resolve_to_keys_only_inside_the_store(store):
+    key = store.key_from_uri(f"{store.url}/tenant-a/x.obj")
+    assert key == "tenant-a/x.obj"
+    for outside in ("s3://other-bucket/x.obj", "file:///etc/passwd", f"{store.url}/../x.obj"):
+        with pytest.raises(AbstandInputError):
+            store.key_from_uri(outside)
+
+
+def test_job_input_references_stay_in_the_tenants_prefix(store):
+    assert jobs.input_key("tenant-a/scans/a.obj", "tenant-a", store) == "tenant-a/scans/a.obj"
+    assert jobs.input_key("upload:0a1b.obj", "tenant-a", store) == "tenant-a/uploads/0a1b.obj"
+    for ref in ("tenant-b/a.obj", "tenant-a-evil/a.obj", "http://example.com/a.obj", "upload:../x"):
+        with pytest.raises(AbstandInputError):
+            jobs.input_key(ref, "tenant-a", store)
+
+
+def test_3d_types_are_stored_with_their_content_types(seaweed):
+    store = S3Storage(BUCKET, "types", endpoint_url=seaweed.endpoint, access_key_id=S3_KEY,
+                      secret_access_key=S3_SECRET)
+    client = seaweed.client()
+    for name, expected in (("a.obj", "model/obj"), ("a.mtl", "model/mtl"), ("a.glb", "model/gltf-binary"),
+                           ("a.png", "image/png"), ("a.json", "application/json")):
+        store.put_bytes(f"t/{name}", b"x")
+        assert client.head_object(Bucket=BUCKET, Key=f"types/t/{name}")["ContentType"] == expected
+
+
+def test_presigned_urls_work_and_the_server_refuses_forged_and_expired_ones(seaweed):
+    store = S3Storage(BUCKET, "signed", endpoint_url=seaweed.endpoint, access_key_id=S3_KEY,
+                      secret_access_key=S3_SECRET)
+    store.put_bytes("t/summary.json", b'{"ok": true}')
+    url = store.presigned_url("t/summary.json", 60)
+    assert "X-Amz-Algorithm=AWS4-HMAC-SHA256" in url  # SigV4, not the SigV2 fallback
+    assert httpx.get(url).json() == {"ok": True}
+    forged = url.replace("X-Amz-Signature=", "X-Amz-Signature=0")
+    assert httpx.get(forged).status_code == 403
+    other_key = url.replace("t/summary.json", "t/other.json")
+    assert httpx.get(other_key).status_code == 403
+    short = store.presigned_url("t/summary.json", 1)
+    time.sleep(2.1)
+    assert httpx.get(short).status_code == 403
+
+
+def test_wrong_credentials_are_a_storage_error(seaweed):
+    store = S3Storage(BUCKET, "x", endpoint_url=seaweed.endpoint, access_key_id=S3_KEY, secret_access_key="wrong")
+    with pytest.raises(StorageError, match="SignatureDoesNotMatch|AccessDenied|InvalidAccessKeyId"):
+        store.put_bytes("t/a.json", b"{}")
+
+
+def test_an_unreachable_store_is_a_storage_error():
+    from service_stack import free_port
+
+    store = S3Storage(BUCKET, "x", endpoint_url=f"http://127.0.0.1:{free_port()}", access_key_id=S3_KEY,
+                      secret_access_key=S3_SECRET)
+    with pytest.raises(StorageError):
+        store.check()
+
+
+def test_storage_urls_choose_the_implementation(tmp_path):
+    assert isinstance(open_storage(f"file://{tmp_path}"), FileStorage)
+    s3 = open_storage("s3://bucket/some/prefix", Settings(s3_endpoint_url="http://127.0.0.1:9"))
+    assert isinstance(s3, S3Storage) and s3.bucket == "bucket" and s3.prefix == "some/prefix"
+    with pytest.raises(ValueError, match="ABSTAND_STORAGE_URL"):
+        open_storage("ftp://x")

@@ -1,0 +1,191 @@
+"""The one Celery task: run a job through :func:`services.jobs.run_job`, with lease, progress and failures."""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+
+from celery import signals
+from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
+
+from services import jobs
+from services.errors import AbstandInputError
+from services.storage import StorageError
+
+from .state import LiveUnavailable
+
+log = logging.getLogger("abstand.worker")
+HOST = socket.gethostname()
+
+
+class JobCancelled(Exception):
+    pass
+
+
+def _quietly(fn, *args, **kwargs):
+    """Live-state writes must not fail a job: Redis may be down for a while, the manifest is the record."""
+    try:
+        return fn(*args, **kwargs)
+    except LiveUnavailable as exc:
+        log.warning("live state not updated: %s", exc)
+        return None
+
+
+class Reporter:
+    """The core's progress callback: throttled writes to the live record, lease renewal, cancel checks."""
+
+    def __init__(self, live, job_id, owner, stages, settings):
+        self.live, self.job_id, self.owner, self.stages, self.settings = live, job_id, owner, stages, settings
+        self.last_stage, self.last_write = None, 0.0
+        # Celery's soft limit is a signal that a library may swallow (urllib3 catches broadly); this
+        # deadline is checked at every stage and distance chunk, so the limit holds in the core too.
+        self.deadline = time.monotonic() + settings.soft_time_limit
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        now = time.monotonic()
+        if now > self.deadline:
+            raise SoftTimeLimitExceeded()
+        if stage == self.last_stage and fraction < 1.0 and now - self.last_write < self.settings.progress_interval:
+            return
+        self.last_stage, self.last_write = stage, now
+        progress = {"stage": stage, "fraction": round(float(fraction), 4),
+                    "overall": jobs.overall_fraction(stage, fraction, self.stages)}
+        _quietly(self.live.update, self.job_id, progress=progress, updated_at=jobs.now())
+        _quietly(self.live.renew_lease, self.job_id, self.owner, self.settings.heartbeat_timeout)
+        record = _quietly(self.live.get, self.job_id)
+        if record and record.get("state") == "cancelled":
+            raise JobCancelled()
+
+
+class Heartbeat(threading.Thread):
+    """Renews the job's lease while it runs, so a worker that dies whole is noticed within a timeout."""
+
+    def __init__(self, live, job_id, owner, settings):
+        super().__init__(daemon=True, name=f"heartbeat-{job_id}")
+        self.live, self.job_id, self.owner, self.settings = live, job_id, owner, settings
+        self.stopped = threading.Event()
+
+    def run(self):
+        while not self.stopped.wait(self.settings.heartbeat_interval):
+            _quietly(self.live.renew_lease, self.job_id, self.owner, self.settings.heartbeat_timeout)
+
+
+def fail(runtime, job: dict, problem: str, detail: str, *, state: str = "failed", attempts=None) -> None:
+    """End a job as ``state`` with a reason: a manifest (best effort) and the live record."""
+    error = None if state == "cancelled" else {"type": problem, "detail": detail}
+    manifest = jobs.build_manifest(job, state, started_at=None, error=error, attempts=attempts)
+    try:
+        jobs.write_manifest(runtime.store, manifest)
+    except StorageError as exc:
+        log.warning("job %s: no manifest written: %s", job["id"], exc)
+    _quietly(runtime.live.update, job["id"], state=state, error=error, finished_at=manifest["finished_at"])
+
+
+def _dead_here(owner: str | None) -> bool:
+    """A lease held by a process of this host that no longer exists (a killed pool child)."""
+    if not owner or owner.count(":") < 2:
+        return False
+    host, pid, _ = owner.split(":", 2)
+    if host != HOST:
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except (OSError, ValueError):
+        return False
+    return False
+
+
+def register(app) -> None:
+    """Bind the task to ``app`` only (a shared task would land on Celery's default app too)."""
+    app.task(bind=True, name="abstand.run_job", acks_late=True, reject_on_worker_lost=True, shared=False)(run_job)
+
+
+def run_job(self, job: dict) -> str:
+    runtime = self.app.abstand
+    settings, live, store = runtime.settings, runtime.live, runtime.store
+    job_id = job["id"]
+    record = live.get(job_id)
+    if record and record.get("state") in jobs.TERMINAL:
+        return f"skipped: already {record['state']}"
+    if jobs.read_manifest(store, job["tenant"], job_id) is not None:
+        return "skipped: has a manifest"
+    owner = f"{HOST}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+    if not live.acquire_lease(job_id, owner, settings.heartbeat_timeout):
+        old = live.lease_owner(job_id)
+        if not (_dead_here(old) and live.steal_lease(job_id, old, owner, settings.heartbeat_timeout)):
+            return "skipped: running elsewhere"  # its worker holds the lease; if it dies, the watchdog acts
+    starts = live.count_start(job_id)
+    if starts > settings.max_deliveries:
+        fail(runtime, job, "worker-lost", f"the job's worker died {starts - 1} times while running it (killed, "
+             f"e.g. out of memory); not started again", attempts=starts - 1)
+        live.release_lease(job_id, owner)
+        return "failed: worker lost too often"
+    live.update(job_id, state="running", started_at=jobs.now(), attempts=starts, worker=owner,
+                progress={"stage": "fetching", "fraction": 0.0, "overall": 0.0})
+    live.mark_running(job_id, True)
+    heartbeat = Heartbeat(live, job_id, owner, settings)
+    heartbeat.start()
+    try:
+        stages = jobs.job_stages(_preset_or_default(job))
+        job = dict(job, attempt=starts)
+        manifest = jobs.run_job(job, store, Reporter(live, job_id, owner, stages, settings),
+                                attempts=settings.storage_attempts, backoff=settings.storage_backoff)
+        _quietly(live.update, job_id, state="succeeded", finished_at=manifest["finished_at"],
+                 progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
+        return "succeeded"
+    except SoftTimeLimitExceeded:
+        fail(runtime, job, "time-limit", f"the job ran longer than its time limit of {settings.soft_time_limit} s",
+             attempts=starts)
+    except AbstandInputError as exc:
+        fail(runtime, job, "invalid-input", str(exc), attempts=starts)
+    except StorageError as exc:
+        fail(runtime, job, "storage-unavailable",
+             f"object storage failed {settings.storage_attempts} times in a row: {exc}", attempts=starts)
+    except JobCancelled:
+        fail(runtime, job, "cancelled", "cancelled on request", state="cancelled", attempts=starts)
+    except Exception as exc:  # a bug of ours: fail the job with the reason rather than redeliver it forever
+        log.exception("job %s failed unexpectedly", job_id)
+        fail(runtime, job, "internal-error", f"internal error: {type(exc).__name__}: {exc}", attempts=starts)
+    finally:
+        heartbeat.stopped.set()
+        _quietly(live.mark_running, job_id, False)
+        _quietly(live.release_lease, job_id, owner)
+    return "failed"
+
+
+def _preset_or_default(job):
+    from services import presets
+
+    spec = jobs.JobSpec.model_validate(job["spec"])
+    try:
+        return presets.resolve(spec.preset, spec.overrides)
+    except AbstandInputError:
+        return presets.resolve("asymmetric")  # run_job raises the real error right after
+
+
+@signals.task_failure.connect
+def _on_hard_time_limit(sender=None, task_id=None, exception=None, args=None, **kwargs):
+    """A child killed at the hard limit cannot report; its parent ends the job with the reason."""
+    if getattr(sender, "name", None) != "abstand.run_job" or not isinstance(exception, TimeLimitExceeded):
+        return
+    runtime = sender.app.abstand
+    job = args[0] if args else None
+    if job:
+        fail(runtime, job, "time-limit",
+             f"the job ran past its hard time limit of {runtime.settings.hard_time_limit} s and was killed")
+        _quietly(runtime.live.mark_running, job["id"], False)
+
+
+@signals.worker_ready.connect
+def _start_watchdog(sender=None, **kwargs):
+    app = sender.app
+    if hasattr(app, "abstand") and not app.abstand.settings.broker_url.startswith("memory://"):
+        from .watchdog import Watchdog
+
+        Watchdog(app).start()

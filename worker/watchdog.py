@@ -1,0 +1,76 @@
+"""Finds jobs whose worker died whole (no lease renewal) and queues them again.
+
+Redis would only redeliver such a job after the visibility timeout (an hour by default); every worker
+runs this thread, and one of them re-queues a job within ``heartbeat_timeout + watchdog_interval``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from datetime import datetime, timezone
+
+from services import jobs
+
+from .state import LiveUnavailable
+
+log = logging.getLogger("abstand.watchdog")
+
+
+class Watchdog(threading.Thread):
+    def __init__(self, app):
+        super().__init__(daemon=True, name="abstand-watchdog")
+        self.app = app
+        self.runtime = app.abstand
+        self.stopped = threading.Event()
+
+    def run(self):
+        settings = self.runtime.settings
+        while not self.stopped.wait(settings.watchdog_interval):
+            try:
+                self.sweep()
+            except LiveUnavailable as exc:
+                log.warning("watchdog paused: %s", exc)
+            except Exception:  # keep watching whatever one job's record holds
+                log.exception("watchdog sweep failed")
+
+    def sweep(self) -> list[str]:
+        """Recover every running job without a live lease; return their ids."""
+        live, settings = self.runtime.live, self.runtime.settings
+        recovered = []
+        for job_id in live.running():
+            record = live.get(job_id)
+            if not record or record.get("state") != "running" or not record.get("job"):
+                live.mark_running(job_id, False)
+                continue
+            if live.lease_owner(job_id) is not None or not live.claim_recovery(job_id, settings.heartbeat_timeout):
+                continue
+            self.recover(job_id, record)
+            recovered.append(job_id)
+        return recovered
+
+    def recover(self, job_id: str, record: dict) -> None:
+        live, settings, store = self.runtime.live, self.runtime.settings, self.runtime.store
+        job = record["job"]
+        live.mark_running(job_id, False)
+        manifest = jobs.read_manifest(store, job["tenant"], job_id)
+        if manifest is not None:  # it finished, but Redis missed the news
+            live.update(job_id, state=manifest["state"], finished_at=manifest["finished_at"])
+            return
+        started = record.get("started_at")
+        if started and _age(started) > settings.hard_time_limit:
+            from .tasks import fail
+
+            fail(self.runtime, job, "time-limit",
+                 f"the job's worker stopped answering after its hard time limit of {settings.hard_time_limit} s")
+            return
+        log.warning("job %s: its worker %s stopped renewing the lease; queueing it again", job_id,
+                    record.get("worker"))
+        live.update(job_id, state="queued", progress={"stage": "queued", "fraction": 0.0, "overall": 0.0},
+                    note="queued again: its worker stopped answering")
+        # Back to the queue it was submitted to: workers of other queues watch the same Redis.
+        self.app.send_task("abstand.run_job", args=[job], task_id=job_id, queue=job.get("queue") or settings.queue)
+
+
+def _age(iso: str) -> float:
+    return (datetime.now(timezone.utc) - datetime.fromisoformat(iso)).total_seconds()
