@@ -57,7 +57,7 @@ class Job(BaseModel):
     note: str | None = None
 
 
-ERRORS = {code: {"content": {MEDIA_TYPE: {}}} for code in (401, 404, 413, 415, 422, 503)}
+ERRORS = {code: {"content": {MEDIA_TYPE: {}}} for code in (401, 404, 409, 413, 415, 422, 503)}
 SUBMIT_BODY = {
     "requestBody": {
         "required": True,
@@ -164,7 +164,13 @@ def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idem
     if idempotency_key:
         existing = _live_errors(live.claim_idempotency, tenant, idempotency_key, job_id)
         if existing:
-            return _job_response(request, tenant, existing, 202)
+            try:
+                return _job_response(request, tenant, existing, 202)
+            except Problem as exc:
+                if exc.slug != "unknown-job":
+                    raise
+                raise Problem("idempotency-conflict", f"a request with Idempotency-Key {idempotency_key!r} is "
+                              "still being submitted; retry in a moment") from None
     try:
         for side, upload in files.items():
             suffix = PurePosixPath(upload.filename or "").suffix

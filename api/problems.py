@@ -26,6 +26,7 @@ PROBLEMS = {
     "unknown-artifact": (404, "No such artifact"),
     "not-found": (404, "No such resource"),
     "method-not-allowed": (405, "Method not allowed"),
+    "idempotency-conflict": (409, "The same Idempotency-Key is in flight"),
     "upload-too-large": (413, "The upload is over the size limit"),
     "unsupported-media-type": (415, "Unsupported content type"),
     "broker-unavailable": (503, "The job queue is unreachable"),

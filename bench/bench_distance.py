@@ -36,9 +36,10 @@ def _rss_mb() -> float:
 
 
 def _peak_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # VmHWM: this process's own peak RSS (ru_maxrss would include the parent's, inherited through exec)
+    with open("/proc/self/status") as status:
+        line = next(x for x in status if x.startswith("VmHWM:"))
+    return int(line.split()[1]) / 1024
 
 
 def _engine(name: str, v: np.ndarray, f: np.ndarray, q: np.ndarray):

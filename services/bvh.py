@@ -27,6 +27,7 @@ class BVH:
     Attributes
     ----------
     box : (M, 6) float64, node boxes (lo x y z, hi x y z)
+    cbox : (M, 12) float64, an inner node's two child boxes side by side (one memory fetch per visit)
     right : (M,) int64, right child (the left one is node + 1); -1 for a leaf
     start, count : (M,) int64, a leaf's range in the tree's triangle order; count 0 for inner nodes
     tri : (F, 9) float64, corner coordinates in tree order
@@ -35,6 +36,7 @@ class BVH:
     """
 
     box: np.ndarray
+    cbox: np.ndarray
     right: np.ndarray
     start: np.ndarray
     count: np.ndarray
@@ -181,11 +183,15 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray, leaf_size: int = LEAF_SIZ
     hi = corners.max(axis=1)
     box, right, start, count, perm, depth = _build(lo, hi, corners.mean(axis=1), leaf_size)
     tri = np.ascontiguousarray(corners[perm].reshape(-1, 9))
-    return BVH(box, right, start, count, tri, perm, int(depth))
+    inner = np.nonzero(count == 0)[0]
+    cbox = np.zeros((len(box), 12))
+    cbox[inner, :6] = box[inner + 1]
+    cbox[inner, 6:] = box[right[inner]]
+    return BVH(box, cbox, right, start, count, tri, perm, int(depth))
 
 
 @njit(cache=True)
-def _search(box, right, start, count, tri, stack_n, stack_d, px, py, pz, use_cone, nx, ny, nz, cos_t, sin_t,
+def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, use_cone, nx, ny, nz, cos_t, sin_t,
             bound2, prev):
     """One query: (squared distance, triangle, feature, x, y, z) of the closest point within bound2
     (triangle -1 if none), starting from triangle ``prev``'s distance as the bound when prev >= 0."""
@@ -202,7 +208,7 @@ def _search(box, right, start, count, tri, stack_n, stack_d, px, py, pz, use_con
         if d2 <= best and d2 < math.inf:
             best, bt, bf, cx, cy, cz = d2, prev, f, x, y, z
     stack_n[0] = 0
-    stack_d[0] = box_distance2(box, 0, px, py, pz)
+    stack_d[0] = box_distance2(box, 0, 0, px, py, pz)
     sp = 1
     while sp > 0:
         sp -= 1
@@ -223,12 +229,12 @@ def _search(box, right, start, count, tri, stack_n, stack_d, px, py, pz, use_con
             continue
         left = node + 1
         rgt = right[node]
-        dl = box_distance2(box, left, px, py, pz)
-        dr = box_distance2(box, rgt, px, py, pz)
+        dl = box_distance2(cbox, node, 0, px, py, pz)
+        dr = box_distance2(cbox, node, 6, px, py, pz)
         if use_cone:  # cone distance >= plain distance, so box pruning stays valid; also drop boxes off the cone
-            if dl <= best and sphere_outside_cone(box, left, px, py, pz, nx, ny, nz, cos_t, sin_t):
+            if dl <= best and sphere_outside_cone(cbox, node, 0, px, py, pz, nx, ny, nz, cos_t, sin_t):
                 dl = math.inf
-            if dr <= best and sphere_outside_cone(box, rgt, px, py, pz, nx, ny, nz, cos_t, sin_t):
+            if dr <= best and sphere_outside_cone(cbox, node, 6, px, py, pz, nx, ny, nz, cos_t, sin_t):
                 dr = math.inf
         # Push the farther child first so that the nearer one is searched first and tightens the bound.
         if dl <= dr:
@@ -263,7 +269,7 @@ def _side(pn_face, pn_edge, pn_vertex, t, f, dx, dy, dz):
 
 
 @njit(parallel=True, cache=True)
-def query_chunk(box, right, start, count, tri, order, depth, q, idx, normals, cos_t, sin_t, bound2, block,
+def query_chunk(box, cbox, right, start, count, tri, order, depth, q, idx, normals, cos_t, sin_t, bound2, block,
                 sign_mode, pn_face, pn_edge, pn_vertex, out_d, out_c, out_i):
     """Closest points for the queries q[idx] (idx in Morton order), written to out_*[idx].
 
@@ -297,7 +303,7 @@ def query_chunk(box, right, start, count, tri, order, depth, q, idx, normals, co
             px, py, pz = qs[j, 0], qs[j, 1], qs[j, 2]
             if use_cone:
                 nx, ny, nz = ns[j, 0], ns[j, 1], ns[j, 2]
-            d2, t, f, cx, cy, cz = _search(box, right, start, count, tri, stack_n, stack_d, px, py, pz, use_cone,
+            d2, t, f, cx, cy, cz = _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, use_cone,
                                            nx, ny, nz, cos_t, sin_t, bound2, prev)
             rc[j, 0], rc[j, 1], rc[j, 2] = cx, cy, cz
             if t < 0:
@@ -310,7 +316,7 @@ def query_chunk(box, right, start, count, tri, order, depth, q, idx, normals, co
             if sign_mode == 1:
                 d *= _side(pn_face, pn_edge, pn_vertex, t, f, px - cx, py - cy, pz - cz)
             elif sign_mode == 2:
-                _, t2, f2, x2, y2, z2 = _search(box, right, start, count, tri, stack_n, stack_d, px, py, pz, False,
+                _, t2, f2, x2, y2, z2 = _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, False,
                                                 nx, ny, nz, cos_t, sin_t, math.inf, prev_free)
                 prev_free = t2
                 d *= _side(pn_face, pn_edge, pn_vertex, t2, f2, px - x2, py - y2, pz - z2)
@@ -324,8 +330,9 @@ def query_chunk(box, right, start, count, tri, order, depth, q, idx, normals, co
 
 
 @njit(parallel=True, cache=True)
-def morton_codes(q, lo, scale):
-    """30-bit Morton codes of points q (N, 3) in the box starting at lo, scale = 1023 / extent."""
+def morton_keys(q, lo, scale):
+    """Sort keys of points q (N, 3): the 30-bit Morton code in the box starting at lo (scale = 1023 / extent)
+    above the point's index in the low 33 bits, so that sorting the keys sorts the points along a Z-curve."""
     n = q.shape[0]
     out = np.empty(n, np.int64)
     for i in prange(n):
@@ -338,5 +345,5 @@ def morton_codes(q, lo, scale):
             v = (v | (v << 4)) & 0x030C30C3
             v = (v | (v << 2)) & 0x09249249
             code |= v << k
-        out[i] = code
+        out[i] = (code << 33) | i
     return out

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .bvh import build_bvh, morton_codes, query_chunk
+from .bvh import build_bvh, morton_keys, query_chunk
 from .errors import AbstandInputError
 from .pseudonormals import merged_ids, pseudonormals
 
@@ -87,10 +87,11 @@ def morton_order(points: np.ndarray) -> np.ndarray:
     lo = points.min(axis=0)
     extent = float((points.max(axis=0) - lo).max())
     scale = 1023.0 / extent if extent > 0 else 0.0
-    # One sort of (code, index) packed in an int64 is several times faster than a stable argsort.
-    keys = (morton_codes(points, lo, scale) << 33) | np.arange(len(points), dtype=np.int64)
+    # One in-place sort of (code, index) packed in an int64: several times faster than a stable argsort.
+    keys = morton_keys(points, lo, scale)
     keys.sort()
-    return keys & ((1 << 33) - 1)
+    keys &= (1 << 33) - 1
+    return keys
 
 
 def _sign(towards_query: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -162,7 +163,7 @@ def surface_distances(
     order = morton_order(q)
     step = max(int(chunk_size), 1)
     for s in range(0, n, step):
-        query_chunk(bvh.box, bvh.right, bvh.start, bvh.count, bvh.tri, bvh.order, bvh.depth, q,
+        query_chunk(bvh.box, bvh.cbox, bvh.right, bvh.start, bvh.count, bvh.tri, bvh.order, bvh.depth, q,
                     order[s : s + step], cone_normals, cos_t, sin_t, bound2, _BLOCK, sign_mode, fn, en, vn,
                     out.distance, out.closest, out.index)
         if progress is not None:

@@ -8,6 +8,7 @@ those into a one-line MeshError.
 
 from __future__ import annotations
 
+import gc
 import io
 import re
 from dataclasses import dataclass, field
@@ -58,11 +59,14 @@ def _read_trimesh(path: Path, data: bytes, fmt: str) -> RawSurface:
         vertices.append(v)
         faces.append(f + offset)
         offset += len(v)
+    units = "meters" if fmt in ("glb", "gltf") else scene.units  # glTF is metres by specification
     raw = RawSurface(
         np.concatenate(vertices) if vertices else np.zeros((0, 3)),
         np.concatenate(faces) if faces else np.zeros((0, 3), dtype=np.int64),
-        units="meters" if fmt in ("glb", "gltf") else scene.units,  # glTF is metres by specification
+        units=units,
     )
+    del scene, vertices, faces
+    gc.collect()  # trimesh's scene graph holds reference cycles: free its copies of the arrays now
     if skipped:
         raw.warnings.append(f"{skipped} non-mesh geometries (lines or points) in the file were ignored")
     return raw
@@ -229,12 +233,13 @@ def _read_stl(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
             raise MeshError(path, f"not an STL file: {len(data)} bytes, too short for a binary STL header")
         count = int(np.frombuffer(data[80:84], dtype="<u4")[0])
         _check_declared(path, 4 * count, max_elements)  # as stored: three vertices of its own per facet
-        if len(data) != 84 + 50 * count:
+        if len(data) < 84 + 50 * count:  # (some writers pad the end: longer is tolerated)
             raise MeshError(
                 path,
                 f"not a valid binary STL: the header says {count:,} triangles ({84 + 50 * count:,} bytes) "
                 f"but the file has {len(data):,} bytes (truncated, or not an STL file)",
             )
+        data = data[: 84 + 50 * count]
     raw = _read_trimesh(path, data, "stl")
     if len(raw.faces) == 0:
         raise MeshError(path, "not an STL file: no triangles could be read")

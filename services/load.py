@@ -229,7 +229,8 @@ def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
         length = np.linalg.norm(normals, axis=1)
         if np.any(length == 0):
             normals = None
-            messages.append(f"{int(np.count_nonzero(length == 0)):,} normals in the file are zero: all re-estimated")
+            zero = int(np.count_nonzero(length == 0))
+            messages.append(f"{zero:,} of {len(length):,} normals in the file are zero: all normals re-estimated")
         else:
             normals = normals / length[:, None]
     if normals is None:

@@ -49,7 +49,9 @@ def write_histograms(stem: Path, summary: dict, picture: Picture, directions: li
         if tol:
             ax.axvspan(tol["lower"], tol["upper"], color="0.5", alpha=0.12, lw=0, label="tolerance band")
             ax.legend(fontsize=7, loc="upper left")
-    axes[-1, 0].set_xlabel(picture.text.label + (f"   [{picture.text.note}]" if picture.text.note else ""))
+    # Bars are samples, not faces: the face-colouring note of the legend does not apply here.
+    note = "; ".join(part for part in picture.text.note.split("; ") if part and not part.startswith("a face"))
+    axes[-1, 0].set_xlabel(picture.text.label + (f"\n{note}" if note else ""))
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     fig.savefig(paths[0], dpi=150)
     fig.savefig(paths[1])

@@ -1,9 +1,10 @@
 """Dense, area-weighted surface sampling with a normal per sample.
 
-Determinism: the random generator is seeded from ``[seed, key]`` where ``key`` is a 64-bit digest of the
+Determinism: a PCG64 bit generator is seeded from ``[seed, key]`` where ``key`` is a 64-bit digest of the
 surface's own vertex and face arrays, and the samples are drawn in chunks of a fixed size. So the same
 surface and seed give the same samples bit for bit, whichever role (reference or actual) the surface
 plays: swapping the inputs of a symmetric comparison swaps the sample sets and changes nothing else.
+Uniform doubles are made here from the raw 64-bit output, whose stream NumPy keeps stable across versions.
 
 Order: within each chunk the face samples come sorted by face index (the same random set, drawn through
 sorted uniforms), which makes the gathers here and the distance queries downstream memory-coherent.

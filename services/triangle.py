@@ -15,30 +15,18 @@ FACE, EDGE_AB, EDGE_BC, EDGE_CA, VERTEX_A, VERTEX_B, VERTEX_C = 0, 1, 2, 3, 4, 5
 
 
 @njit(cache=True)
-def box_distance2(box, i, px, py, pz):
-    """Squared distance from point p to the axis-aligned box ``box[i] = (lo x y z, hi x y z)``."""
+def box_distance2(box, i, o, px, py, pz):
+    """Squared distance from point p to the axis-aligned box ``box[i, o:o + 6] = (lo x y z, hi x y z)``."""
     d = 0.0
-    t = box[i, 0] - px
-    if t > 0.0:
-        d += t * t
-    else:
-        t = px - box[i, 3]
+    for k in range(3):
+        p = px if k == 0 else py if k == 1 else pz
+        t = box[i, o + k] - p
         if t > 0.0:
             d += t * t
-    t = box[i, 1] - py
-    if t > 0.0:
-        d += t * t
-    else:
-        t = py - box[i, 4]
-        if t > 0.0:
-            d += t * t
-    t = box[i, 2] - pz
-    if t > 0.0:
-        d += t * t
-    else:
-        t = pz - box[i, 5]
-        if t > 0.0:
-            d += t * t
+        else:
+            t = p - box[i, o + 3 + k]
+            if t > 0.0:
+                d += t * t
     return d
 
 
@@ -241,12 +229,14 @@ def cone_closest_point(tri, t, px, py, pz, nx, ny, nz, cos_t, sin_t):
 
 
 @njit(cache=True)
-def sphere_outside_cone(box, i, px, py, pz, nx, ny, nz, cos_t, sin_t):
-    """True when the bounding sphere of box i lies wholly outside the double cone at p around n."""
-    cx = 0.5 * (box[i, 0] + box[i, 3]) - px
-    cy = 0.5 * (box[i, 1] + box[i, 4]) - py
-    cz = 0.5 * (box[i, 2] + box[i, 5]) - pz
-    r2 = 0.25 * ((box[i, 3] - box[i, 0]) ** 2 + (box[i, 4] - box[i, 1]) ** 2 + (box[i, 5] - box[i, 2]) ** 2)
+def sphere_outside_cone(box, i, o, px, py, pz, nx, ny, nz, cos_t, sin_t):
+    """True when the bounding sphere of the box ``box[i, o:o + 6]`` lies wholly outside the double cone at p
+    around n."""
+    cx = 0.5 * (box[i, o] + box[i, o + 3]) - px
+    cy = 0.5 * (box[i, o + 1] + box[i, o + 4]) - py
+    cz = 0.5 * (box[i, o + 2] + box[i, o + 5]) - pz
+    r2 = 0.25 * ((box[i, o + 3] - box[i, o]) ** 2 + (box[i, o + 4] - box[i, o + 1]) ** 2
+                 + (box[i, o + 5] - box[i, o + 2]) ** 2)
     d2 = cx * cx + cy * cy + cz * cz
     if d2 <= r2:
         return False

@@ -58,6 +58,9 @@ def make_celery(settings: Settings) -> Celery:
         task_publish_retry=True,
         # A submit while Redis is down must fail fast (the API answers 503), not hang.
         task_publish_retry_policy={"max_retries": 1, "interval_start": 0, "interval_step": 0.5},
+        # A job that loses Redis keeps running: its manifest is the record, and the copy Redis hands out
+        # again after the visibility timeout is skipped because that manifest exists.
+        worker_cancel_long_running_tasks_on_connection_loss=False,
         worker_prefetch_multiplier=1,  # one job per child at a time; the others stay in the queue
         worker_proc_alive_timeout=60,
         worker_send_task_events=False,

@@ -203,3 +203,13 @@ def test_many_coincident_triangles_keep_the_tree_correct():
     queries = rng.random((300, 3)) * 2 - 0.5
     result = surface_distances(queries, vertices, faces)
     np.testing.assert_allclose(result.distance, brute_distances(queries, vertices, faces), atol=1e-12)
+
+
+def test_morton_order_is_a_permutation_that_keeps_neighbours_together():
+    from services.distance import morton_order
+
+    points = np.random.default_rng(10).random((5000, 3))
+    order = morton_order(points)
+    np.testing.assert_array_equal(np.sort(order), np.arange(5000))
+    step = np.linalg.norm(np.diff(points[order], axis=0), axis=1).mean()
+    assert step < 0.3 * np.linalg.norm(np.diff(points, axis=0), axis=1).mean()

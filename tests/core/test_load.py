@@ -428,3 +428,33 @@ def test_cut_or_corrupted_files_load_or_raise_mesh_error_never_anything_else(tmp
             assert str(error).startswith(str(path))
         else:
             assert np.isfinite(surface.vertices).all() and len(surface.faces) > 0
+
+
+def test_a_binary_stl_with_padding_after_its_triangles_loads(tmp_path, write):
+    full = tmp_path / "box.stl"
+    trimesh.creation.box().export(full)
+    report = load_surface(write("padded.stl", full.read_bytes() + b"\0" * 17)).report
+    assert (report["vertices"], report["faces"], report["watertight"]) == (8, 12, True)
+
+
+def test_a_cloud_too_small_to_estimate_normals_is_refused(write):
+    assert "too few to estimate normals" in refusal(write("pair.xyz", "0 0 0\n1 0 0\n"))
+
+
+def test_zero_normals_in_a_cloud_file_are_re_estimated_with_a_warning(tmp_path):
+    points = sphere_points(300)
+    table = np.hstack([points, points])
+    table[7, 3:] = 0.0
+    np.save(tmp_path / "scan.npy", table)
+    surface = load_surface(tmp_path / "scan.npy")
+    assert surface.report["normals"] == "estimated"
+    assert any("1 of 300 normals in the file are zero" in w for w in surface.report["warnings"])
+    assert np.einsum("ij,ij->i", surface.point_normals, points).min() > 0.9
+
+
+def test_points_or_lines_in_a_scene_are_ignored_with_a_warning(tmp_path):
+    scene = trimesh.Scene([trimesh.creation.box(), trimesh.PointCloud(sphere_points(20) * 3.0)])
+    scene.export(tmp_path / "mixed.glb")
+    report = load_surface(tmp_path / "mixed.glb").report
+    assert report["faces"] == 12 and report["bbox"]["max"] == pytest.approx([0.5, 0.5, 0.5])
+    assert "1 non-mesh geometries (lines or points) in the file were ignored" in report["warnings"]

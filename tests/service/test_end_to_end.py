@@ -191,3 +191,14 @@ def test_a_running_job_can_be_cancelled_and_stops_without_artifacts(client, stor
     listing = s3.list_objects_v2(Bucket=BUCKET, Prefix=f"svc/tenant-a/jobs/{job['id']}/artifacts/")
     assert listing.get("KeyCount", 0) == 0
     assert client.get(f"/v1/jobs/{job['id']}").json()["state"] == "cancelled"
+
+
+def test_a_retry_while_the_first_request_is_still_submitting_gets_409(client, stored_meshes, redis_server):
+    import redis
+
+    # The first request has claimed the key but not yet created its job (it is still uploading).
+    redis.Redis(port=redis_server.port).set("abstand:idem:tenant-a:in-flight", "f" * 32)
+    body = {"reference": stored_meshes["fandisk.obj"], "actual": stored_meshes["fandisk-20pct.obj"], "overrides": FAST}
+    response = client.post("/v1/jobs", json=body, headers={"Idempotency-Key": "in-flight"})
+    assert response.status_code == 409
+    assert response.json()["type"] == "/problems/idempotency-conflict"
