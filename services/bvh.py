@@ -1,9 +1,10 @@
 """A compiled bounding-volume hierarchy over triangles and its closest-point queries (numba, float64).
 
-The tree is built by binned SAH into flat arrays in depth-first order (a node's left child is the next node,
-its right child is ``right[node]``). Queries run in blocks of consecutive, Morton-ordered points: each
+The tree is built by binned SAH (16 bins, all three axes) into flat arrays in depth-first order (a node's
+left child is the next node, its right child is ``right[node]``). Queries run in blocks of consecutive, Morton-ordered points: each
 query starts with the previous query's closest triangle as its search bound, so most of the tree is pruned
-by squared box distance at once.
+by squared box distance at once, and a triangle whose plane is already farther than the best point found
+is skipped before the exact point-triangle test.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ class BVH:
     cbox : (M, 12) float64, an inner node's two child boxes side by side (one memory fetch per visit)
     right : (M,) int64, right child (the left one is node + 1); -1 for a leaf
     start, count : (M,) int64, a leaf's range in the tree's triangle order; count 0 for inner nodes
-    tri : (F, 9) float64, corner coordinates in tree order
+    tri : (F, 12) float64, corners a, b, c and the unit face normal (zero if no area), in tree order
     order : (F,) int64, the input face index of each triangle in tree order
     depth : int, the deepest level (sizes the traversal stack)
     """
@@ -106,15 +107,16 @@ def _build(lo, hi, cen, leaf_size):
                 start[node] = s
                 count[node] = m
                 break
-            ax = 0
-            for k in range(1, 3):
-                if bounds[1, 3 + k] - bounds[1, k] > bounds[1, 3 + ax] - bounds[1, ax]:
-                    ax = k
-            c0 = bounds[1, ax]
-            ext = bounds[1, 3 + ax] - c0
             mid = s + m // 2  # equal centroids: halves, so that leaves stay small
-            if ext > 0.0:
-                # Binned surface-area heuristic along the widest centroid axis.
+            best = np.inf
+            best_b = -1
+            best_ax = 0
+            for ax in range(3):
+                # Binned surface-area heuristic along each axis of the centroids' box.
+                c0 = bounds[1, ax]
+                ext = bounds[1, 3 + ax] - c0
+                if not ext > 0.0:
+                    continue
                 scale = _BINS / ext
                 for b in range(_BINS):
                     bin_n[b] = 0
@@ -142,8 +144,6 @@ def _build(lo, hi, cen, leaf_size):
                 for k in range(3):
                     acc_box[0, 3 + k] = -np.inf
                 acc = 0
-                best = np.inf
-                best_b = -1
                 for b in range(_BINS - 1, 0, -1):
                     acc += bin_n[b]
                     for k in range(3):
@@ -152,23 +152,25 @@ def _build(lo, hi, cen, leaf_size):
                     if acc > 0 and acc < m:
                         c = cost_l[b - 1] + acc * _half_area(acc_box[0, :3], acc_box[0, 3:])
                         if c < best:
-                            best = c
-                            best_b = b
-                if best_b > 0:
-                    # Stable partition: bins below best_b to the left.
-                    a = s
-                    z = 0
-                    for i in range(s, e):
-                        f = perm[i]
-                        if min(int((cen[f, ax] - c0) * scale), _BINS - 1) < best_b:
-                            perm[a] = f
-                            a += 1
-                        else:
-                            tmp[z] = f
-                            z += 1
-                    for i in range(z):
-                        perm[a + i] = tmp[i]
-                    mid = a
+                            best, best_b, best_ax = c, b, ax
+            if best_b > 0:
+                # Stable partition: bins below best_b to the left.
+                ax = best_ax
+                c0 = bounds[1, ax]
+                scale = _BINS / (bounds[1, 3 + ax] - c0)
+                a = s
+                z = 0
+                for i in range(s, e):
+                    f = perm[i]
+                    if min(int((cen[f, ax] - c0) * scale), _BINS - 1) < best_b:
+                        perm[a] = f
+                        a += 1
+                    else:
+                        tmp[z] = f
+                        z += 1
+                for i in range(z):
+                    perm[a + i] = tmp[i]
+                mid = a
             stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = mid, e, node, depth + 1
             sp += 1
             e = mid
@@ -182,7 +184,11 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray, leaf_size: int = LEAF_SIZ
     lo = corners.min(axis=1)
     hi = corners.max(axis=1)
     box, right, start, count, perm, depth = _build(lo, hi, corners.mean(axis=1), leaf_size)
-    tri = np.ascontiguousarray(corners[perm].reshape(-1, 9))
+    tri = np.zeros((len(perm), 12))
+    tri[:, :9] = corners[perm].reshape(-1, 9)
+    n = np.cross(tri[:, 3:6] - tri[:, 0:3], tri[:, 6:9] - tri[:, 0:3])
+    length = np.linalg.norm(n, axis=1)
+    tri[:, 9:] = np.divide(n, length[:, None], out=np.zeros_like(n), where=length[:, None] > 0)
     inner = np.nonzero(count == 0)[0]
     cbox = np.zeros((len(box), 12))
     cbox[inner, :6] = box[inner + 1]
@@ -219,6 +225,9 @@ def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, u
         if cnt > 0:
             s0 = start[node]
             for t in range(s0, s0 + cnt):
+                h = (px - tri[t, 0]) * tri[t, 9] + (py - tri[t, 1]) * tri[t, 10] + (pz - tri[t, 2]) * tri[t, 11]
+                if h * h > best:
+                    continue  # the triangle's plane is already farther than the best point
                 if use_cone:
                     d2, x, y, z = cone_closest_point(tri, t, px, py, pz, nx, ny, nz, cos_t, sin_t)
                     f = -1

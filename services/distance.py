@@ -130,7 +130,8 @@ def surface_distances(
     max_distance : float
         Partners farther than this are ignored (NaN / -1); bounds the search, so it also saves time.
     progress : callable(fraction), called after each chunk, last with 1.0
-    chunk_size : int, queries per compiled call (memory bound); results do not depend on it
+    chunk_size : int, queries per compiled call (memory bound), rounded up to a multiple of 256; the
+        results do not depend on it, nor on the number of threads (bit for bit)
 
     Returns
     -------
@@ -161,7 +162,8 @@ def surface_distances(
     sign_mode = 0 if not signed else 1 if normals is None else 2
     cone_normals = normals if normals is not None else np.zeros((0, 3))
     order = morton_order(q)
-    step = max(int(chunk_size), 1)
+    # Whole blocks per chunk: warm starts then never depend on the chunking, nor the results.
+    step = max(1, -(-int(chunk_size) // _BLOCK)) * _BLOCK
     for s in range(0, n, step):
         query_chunk(bvh.box, bvh.cbox, bvh.right, bvh.start, bvh.count, bvh.tri, bvh.order, bvh.depth, q,
                     order[s : s + step], cone_normals, cos_t, sin_t, bound2, _BLOCK, sign_mode, fn, en, vn,
@@ -210,9 +212,9 @@ def sample_distances(
     tg = _points("targets", targets)
     n = len(q)
     normals, cos_t, _ = _cone(cone_angle, query_normals, n)
-    tn = _points("target_normals", target_normals, len(tg)) if signed else None
     if signed and target_normals is None:
         raise AbstandInputError("signed: needs target_normals in samples mode")
+    tn = _points("target_normals", target_normals, len(tg)) if signed else None
     bound = math.inf if max_distance is None else math.sqrt(_bound2(max_distance))
     out = _empty(n)
     if n == 0 or len(tg) == 0:

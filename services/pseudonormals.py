@@ -25,7 +25,7 @@ def merged_ids(vertices: np.ndarray) -> np.ndarray:
 
 
 def pseudonormals(tri: np.ndarray, corner_ids: np.ndarray):
-    """Pseudonormals of the triangles ``tri`` ((F, 9) float64 corners a, b, c) whose corners have the
+    """Pseudonormals of the triangles ``tri`` ((F, 9 or more) float64: corners a, b, c first) whose corners have the
     (merged) vertex ids ``corner_ids`` (F, 3).
 
     Returns

@@ -10,7 +10,7 @@ import time
 import uuid
 
 from celery import signals
-from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
+from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
 from services import jobs
 from services.errors import AbstandInputError
@@ -44,6 +44,9 @@ class Reporter:
         # Celery's soft limit is a signal that a library may swallow (urllib3 catches broadly); this
         # deadline is checked at every stage and distance chunk, so the limit holds in the core too.
         self.deadline = time.monotonic() + settings.soft_time_limit
+
+    def expired(self) -> bool:
+        return time.monotonic() > self.deadline
 
     def __call__(self, stage: str, fraction: float) -> None:
         now = time.monotonic()
@@ -107,43 +110,69 @@ def register(app) -> None:
 
 
 def run_job(self, job: dict) -> str:
-    runtime = self.app.abstand
+    try:
+        owner, starts = _start(self.app.abstand, job)
+    except LiveUnavailable as exc:  # Redis went away between delivery and start: hand the message back
+        raise Reject(str(exc), requeue=True) from None
+    if owner is None:
+        return starts
+    return _run(self.app.abstand, job, owner, starts)
+
+
+def _start(runtime, job: dict):
+    """Take the job's lease and count the start: (owner, starts), or (None, why not) to skip it."""
     settings, live, store = runtime.settings, runtime.live, runtime.store
     job_id = job["id"]
     record = live.get(job_id)
     if record and record.get("state") in jobs.TERMINAL:
-        return f"skipped: already {record['state']}"
-    if jobs.read_manifest(store, job["tenant"], job_id) is not None:
-        return "skipped: has a manifest"
+        return None, f"skipped: already {record['state']}"
+    try:
+        manifest = jobs.Retrying(settings.storage_attempts, settings.storage_backoff)(
+            jobs.read_manifest, store, job["tenant"], job_id)
+    except StorageError as exc:
+        fail(runtime, job, "storage-unavailable", f"object storage failed {settings.storage_attempts} times in a "
+             f"row: {exc}")
+        return None, "failed: storage unavailable"
+    if manifest is not None:
+        return None, "skipped: has a manifest"
     owner = f"{HOST}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
     if not live.acquire_lease(job_id, owner, settings.heartbeat_timeout):
         old = live.lease_owner(job_id)
         if not (_dead_here(old) and live.steal_lease(job_id, old, owner, settings.heartbeat_timeout)):
-            return "skipped: running elsewhere"  # its worker holds the lease; if it dies, the watchdog acts
+            return None, "skipped: running elsewhere"  # its holder renews the lease; if it dies, the watchdog acts
     starts = live.count_start(job_id)
     if starts > settings.max_deliveries:
         fail(runtime, job, "worker-lost", f"the job's worker died {starts - 1} times while running it (killed, "
              f"e.g. out of memory); not started again", attempts=starts - 1)
         live.release_lease(job_id, owner)
-        return "failed: worker lost too often"
+        return None, "failed: worker lost too often"
     live.update(job_id, state="running", started_at=jobs.now(), attempts=starts, worker=owner,
                 progress={"stage": "fetching", "fraction": 0.0, "overall": 0.0})
     live.mark_running(job_id, True)
+    return owner, starts
+
+
+def _run(runtime, job: dict, owner: str, starts: int) -> str:
+    settings, live, store = runtime.settings, runtime.live, runtime.store
+    job_id = job["id"]
     heartbeat = Heartbeat(live, job_id, owner, settings)
     heartbeat.start()
+    reporter = Reporter(live, job_id, owner, jobs.job_stages(_preset_or_default(job)), settings)
+    timed_out = f"the job ran longer than its time limit of {settings.soft_time_limit} s"
     try:
-        stages = jobs.job_stages(_preset_or_default(job))
         job = dict(job, attempt=starts)
-        manifest = jobs.run_job(job, store, Reporter(live, job_id, owner, stages, settings),
-                                attempts=settings.storage_attempts, backoff=settings.storage_backoff)
+        manifest = jobs.run_job(job, store, reporter, attempts=settings.storage_attempts,
+                                backoff=settings.storage_backoff)
         _quietly(live.update, job_id, state="succeeded", finished_at=manifest["finished_at"],
                  progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
         return "succeeded"
     except SoftTimeLimitExceeded:
-        fail(runtime, job, "time-limit", f"the job ran longer than its time limit of {settings.soft_time_limit} s",
-             attempts=starts)
+        fail(runtime, job, "time-limit", timed_out, attempts=starts)
     except AbstandInputError as exc:
-        fail(runtime, job, "invalid-input", str(exc), attempts=starts)
+        if reporter.expired():  # the soft-limit signal hit a parser, whose broad except made it a "bad file"
+            fail(runtime, job, "time-limit", timed_out, attempts=starts)
+        else:
+            fail(runtime, job, "invalid-input", str(exc), attempts=starts)
     except StorageError as exc:
         fail(runtime, job, "storage-unavailable",
              f"object storage failed {settings.storage_attempts} times in a row: {exc}", attempts=starts)

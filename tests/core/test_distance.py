@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.distance import cdist
 
 from services.distance import sample_distances, surface_distances
@@ -110,21 +112,33 @@ def test_max_distance_leaves_farther_queries_without_partner(cube):
     assert result.index.tolist()[1:3] == [-1, -1] and (result.index[[0, 3]] >= 0).all()
 
 
-def test_chunking_gives_identical_results():
+def test_chunking_and_thread_count_give_identical_results():
+    import numba
+
     rng = np.random.default_rng(4)
     vertices, faces = rng.random((80, 3)), rng.integers(0, 80, (300, 3))
-    queries = rng.random((3000, 3))
+    # many ties too: outside the cube's edges and corners several faces share the closest point
+    vertices = np.vstack([vertices, CUBE[0] + 2.0])
+    faces = np.vstack([faces, CUBE[1] + 80])
+    queries = np.vstack([rng.random((3000, 3)), rng.uniform(1.5, 3.5, (3000, 3))])
     whole = surface_distances(queries, vertices, faces, signed=True)
-    parts = surface_distances(queries, vertices, faces, signed=True, chunk_size=97)
-    np.testing.assert_array_equal(whole.distance, parts.distance)
-    np.testing.assert_array_equal(whole.closest, parts.closest)
-    np.testing.assert_array_equal(whole.index, parts.index)
+    parts = surface_distances(queries, vertices, faces, signed=True, chunk_size=97)  # chunks of 256
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        single = surface_distances(queries, vertices, faces, signed=True, chunk_size=1000)
+    finally:
+        numba.set_num_threads(threads)
+    for other in (parts, single):
+        np.testing.assert_array_equal(whole.distance, other.distance)
+        np.testing.assert_array_equal(whole.closest, other.closest)
+        np.testing.assert_array_equal(whole.index, other.index)
 
 
 def test_progress_is_reported_per_chunk_and_reaches_one(cube):
     seen = []
-    surface_distances(np.random.default_rng(5).random((1000, 3)), *cube, progress=seen.append, chunk_size=300)
-    assert seen == sorted(seen) and len(seen) == 4 and seen[-1] == 1.0
+    surface_distances(np.random.default_rng(5).random((1000, 3)), *cube, progress=seen.append, chunk_size=256)
+    assert seen == [256 / 1000, 512 / 1000, 768 / 1000, 1.0]
 
 
 def test_no_queries_give_empty_results(cube):
@@ -213,3 +227,20 @@ def test_morton_order_is_a_permutation_that_keeps_neighbours_together():
     np.testing.assert_array_equal(np.sort(order), np.arange(5000))
     step = np.linalg.norm(np.diff(points[order], axis=0), axis=1).mean()
     assert step < 0.3 * np.linalg.norm(np.diff(points, axis=0), axis=1).mean()
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), shift=st.floats(-1e3, 1e3))
+def test_rigid_motion_of_mesh_and_queries_changes_no_distance(seed, shift):
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    rng = np.random.default_rng(seed)
+    queries = rng.uniform(-1.5, 1.5, (200, 3))
+    rotation = Rotation.random(random_state=seed).as_matrix()
+    move = np.array([shift, -shift / 2, 3.0])
+    before = surface_distances(queries, mesh.vertices, mesh.faces, signed=True)
+    after = surface_distances(queries @ rotation.T + move, mesh.vertices @ rotation.T + move, mesh.faces, signed=True)
+    np.testing.assert_allclose(after.distance, before.distance, atol=1e-9 * (1 + abs(shift)))
+    assert (surface_distances(queries, mesh.vertices, mesh.faces).distance >= 0).all()
