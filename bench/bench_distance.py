@@ -29,17 +29,19 @@ ENGINES = ["abstand", "abstand-signed", "open3d", "open3d-signed", "libigl", "li
 SIGNED = {"abstand-signed", "open3d-signed", "libigl-signed"}
 
 
-def _rss_mb() -> float:
-    import psutil
+def _status_mb(key: str) -> float:
+    with open("/proc/self/status") as status:
+        line = next(x for x in status if x.startswith(key + ":"))
+    return int(line.split()[1]) / 1024
 
-    return psutil.Process().memory_info().rss / 2**20
+
+def _rss_mb() -> float:
+    return _status_mb("VmRSS")
 
 
 def _peak_mb() -> float:
     # VmHWM: this process's own peak RSS (ru_maxrss would include the parent's, inherited through exec)
-    with open("/proc/self/status") as status:
-        line = next(x for x in status if x.startswith("VmHWM:"))
-    return int(line.split()[1]) / 1024
+    return _status_mb("VmHWM")
 
 
 def _engine(name: str, v: np.ndarray, f: np.ndarray, q: np.ndarray):

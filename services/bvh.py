@@ -290,33 +290,33 @@ def query_chunk(box, cbox, right, start, count, tri, order, depth, q, idx, norma
     """
     m = idx.shape[0]
     use_cone = normals.shape[0] > 0
-    # Gather and scatter in loops of their own: random accesses overlap there, not inside the searches.
-    qs = np.empty((m, 3))
-    ns = np.empty((m if use_cone else 0, 3))
-    for j in prange(m):
-        for k in range(3):
-            qs[j, k] = q[idx[j], k]
-            if use_cone:
-                ns[j, k] = normals[idx[j], k]
-    rd = np.empty(m)
-    rc = np.empty((m, 3))
-    ri = np.empty(m, np.int64)
     nblocks = (m + block - 1) // block
     for b in prange(nblocks):
+        j0 = b * block
+        k = min(m, j0 + block) - j0
         stack_n = np.empty(depth + 2, np.int64)
         stack_d = np.empty(depth + 2)
+        # Gather and scatter in loops of their own: the random accesses overlap there, not in the searches.
+        qs = np.empty((k, 6))
+        for j in range(k):
+            i = idx[j0 + j]
+            qs[j, 0], qs[j, 1], qs[j, 2] = q[i, 0], q[i, 1], q[i, 2]
+            if use_cone:
+                qs[j, 3], qs[j, 4], qs[j, 5] = normals[i, 0], normals[i, 1], normals[i, 2]
+        res = np.empty((k, 4))
+        ri = np.empty(k, np.int64)
         prev = -1
         prev_free = -1
         nx = ny = nz = 0.0
-        for j in range(b * block, min(m, (b + 1) * block)):
+        for j in range(k):
             px, py, pz = qs[j, 0], qs[j, 1], qs[j, 2]
             if use_cone:
-                nx, ny, nz = ns[j, 0], ns[j, 1], ns[j, 2]
-            d2, t, f, cx, cy, cz = _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, use_cone,
-                                           nx, ny, nz, cos_t, sin_t, bound2, prev)
-            rc[j, 0], rc[j, 1], rc[j, 2] = cx, cy, cz
+                nx, ny, nz = qs[j, 3], qs[j, 4], qs[j, 5]
+            d2, t, f, cx, cy, cz = _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz,
+                                           use_cone, nx, ny, nz, cos_t, sin_t, bound2, prev)
+            res[j, 1], res[j, 2], res[j, 3] = cx, cy, cz
             if t < 0:
-                rd[j] = math.nan
+                res[j, 0] = math.nan
                 ri[j] = -1
                 continue
             prev = t
@@ -325,17 +325,16 @@ def query_chunk(box, cbox, right, start, count, tri, order, depth, q, idx, norma
             if sign_mode == 1:
                 d *= _side(pn_face, pn_edge, pn_vertex, t, f, px - cx, py - cy, pz - cz)
             elif sign_mode == 2:
-                _, t2, f2, x2, y2, z2 = _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, False,
-                                                nx, ny, nz, cos_t, sin_t, math.inf, prev_free)
+                _, t2, f2, x2, y2, z2 = _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz,
+                                                False, nx, ny, nz, cos_t, sin_t, math.inf, prev_free)
                 prev_free = t2
                 d *= _side(pn_face, pn_edge, pn_vertex, t2, f2, px - x2, py - y2, pz - z2)
-            rd[j] = d
-    for j in prange(m):
-        i = idx[j]
-        out_d[i] = rd[j]
-        out_i[i] = ri[j]
-        for k in range(3):
-            out_c[i, k] = rc[j, k]
+            res[j, 0] = d
+        for j in range(k):
+            i = idx[j0 + j]
+            out_d[i] = res[j, 0]
+            out_i[i] = ri[j]
+            out_c[i, 0], out_c[i, 1], out_c[i, 2] = res[j, 1], res[j, 2], res[j, 3]
 
 
 @njit(parallel=True, cache=True)

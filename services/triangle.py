@@ -145,6 +145,10 @@ def cone_closest_point(tri, t, px, py, pz, nx, ny, nz, cos_t, sin_t):
     generator in the plane of n and the face normal meets the plane (the critical points of the distance on
     the plane's conic, one per hyperbola branch), if in the triangle; on each edge, the segment's own
     minimiser or an end of a feasible parameter interval (roots of a quadratic, or the segment's ends).
+    Every candidate is a point of triangle and cone, and the minimiser is among them, so the smallest
+    candidate is exact. The generator opposite the most aligned one matters too: when the plane cuts both
+    nappes (a hyperbola, angle to the face normal + theta > 90 degrees), each branch has its own local
+    minimum, and the one in the triangle may be the far branch's.
     """
     ax, ay, az = tri[t, 0], tri[t, 1], tri[t, 2]
     bx, by, bz = tri[t, 3], tri[t, 4], tri[t, 5]

@@ -38,12 +38,13 @@ def _quietly(fn, *args, **kwargs):
 class Reporter:
     """The core's progress callback: throttled writes to the live record, lease renewal, cancel checks."""
 
-    def __init__(self, live, job_id, owner, stages, settings):
+    def __init__(self, live, job_id, owner, stages, settings, started: float):
         self.live, self.job_id, self.owner, self.stages, self.settings = live, job_id, owner, stages, settings
         self.last_stage, self.last_write = None, 0.0
         # Celery's soft limit is a signal that a library may swallow (urllib3 catches broadly); this
         # deadline is checked at every stage and distance chunk, so the limit holds in the core too.
-        self.deadline = time.monotonic() + settings.soft_time_limit
+        # It counts from the task's start (``started``, time.monotonic()), as Celery's own timer does.
+        self.deadline = started + settings.soft_time_limit
 
     def expired(self) -> bool:
         return time.monotonic() > self.deadline
@@ -88,6 +89,17 @@ def fail(runtime, job: dict, problem: str, detail: str, *, state: str = "failed"
     _quietly(runtime.live.update, job["id"], state=state, error=error, finished_at=manifest["finished_at"])
 
 
+def _from_time_limit(exc: BaseException) -> bool:
+    """Whether the soft-limit signal is somewhere in ``exc``'s chain (``raise ... from None`` keeps the context)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, SoftTimeLimitExceeded):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _dead_here(owner: str | None) -> bool:
     """A lease held by a process of this host that no longer exists (a killed pool child)."""
     if not owner or owner.count(":") < 2:
@@ -110,13 +122,14 @@ def register(app) -> None:
 
 
 def run_job(self, job: dict) -> str:
+    started = time.monotonic()
     try:
         owner, starts = _start(self.app.abstand, job)
     except LiveUnavailable as exc:  # Redis went away between delivery and start: hand the message back
         raise Reject(str(exc), requeue=True) from None
     if owner is None:
         return starts
-    return _run(self.app.abstand, job, owner, starts)
+    return _run(self.app.abstand, job, owner, starts, started)
 
 
 def _start(runtime, job: dict):
@@ -152,12 +165,13 @@ def _start(runtime, job: dict):
     return owner, starts
 
 
-def _run(runtime, job: dict, owner: str, starts: int) -> str:
+def _run(runtime, job: dict, owner: str, starts: int, started: float) -> str:
     settings, live, store = runtime.settings, runtime.live, runtime.store
     job_id = job["id"]
     heartbeat = Heartbeat(live, job_id, owner, settings)
     heartbeat.start()
-    reporter = Reporter(live, job_id, owner, jobs.job_stages(_preset_or_default(job)), settings)
+    reporter = Reporter(live, job_id, owner, jobs.job_stages(_preset_or_default(job)), settings,
+                        started)
     timed_out = f"the job ran longer than its time limit of {settings.soft_time_limit} s"
     try:
         job = dict(job, attempt=starts)
@@ -169,7 +183,7 @@ def _run(runtime, job: dict, owner: str, starts: int) -> str:
     except SoftTimeLimitExceeded:
         fail(runtime, job, "time-limit", timed_out, attempts=starts)
     except AbstandInputError as exc:
-        if reporter.expired():  # the soft-limit signal hit a parser, whose broad except made it a "bad file"
+        if reporter.expired() or _from_time_limit(exc):  # a parser's broad except turned the signal into a "bad file"
             fail(runtime, job, "time-limit", timed_out, attempts=starts)
         else:
             fail(runtime, job, "invalid-input", str(exc), attempts=starts)

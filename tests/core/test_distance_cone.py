@@ -116,3 +116,14 @@ def test_signed_cone_distance_takes_the_side_of_the_surface():
     normals = np.array([[0.0, 0, 1], [0, 0, 1]])
     result = surface_distances(queries, vertices, faces, signed=True, query_normals=normals, cone_angle=5)
     np.testing.assert_allclose(result.distance, [-0.5, 0.5], atol=1e-15)
+
+
+def test_far_hyperbola_branch_is_found_when_only_it_meets_the_triangle():
+    # normal tilted 70 degrees, cone 30 degrees: the plane cuts both nappes; the near branch's closest point
+    # (-tan 40, 0) lies outside this patch, the far branch's (tan 80, 0) inside it, at 1 / cos 80
+    vertices = np.array([[3.0, -3, 0], [9, -3, 0], [9, 3, 0], [3, 3, 0]])
+    a = np.radians(70)
+    result = surface_distances(np.array([[0.0, 0, 1]]), vertices, PLANE_FACES,
+                               query_normals=np.array([[np.sin(a), 0, np.cos(a)]]), cone_angle=30)
+    np.testing.assert_allclose(result.distance, [1 / np.cos(np.radians(80))], rtol=1e-12)
+    np.testing.assert_allclose(result.closest, [[np.tan(np.radians(80)), 0, 0]], atol=1e-12)
