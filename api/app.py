@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 
 from fastapi import Body, Depends, FastAPI
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 
 from services import presets
 from services.errors import PresetError
@@ -123,9 +123,28 @@ def create_app(settings: Settings | None = None, celery_app=None) -> FastAPI:
             return {"valid": False, "errors": [dict(e, pointer=_pointer(e["loc"])) for e in errors], "preset": None}
         return {"valid": True, "errors": [], "preset": resolved.model_dump(mode="json")}
 
-    from .jobs import router
+    @app.get("/metrics", tags=["health"], summary="Prometheus metrics (text format), service-wide",
+             response_class=PlainTextResponse,
+             responses={503: {"description": "Redis unreachable", "content": {problems.MEDIA_TYPE: {}}}})
+    def metrics_route():
+        from prometheus_client import CONTENT_TYPE_LATEST
 
+        from worker.metrics import exposition
+        from worker.state import LiveUnavailable
+
+        try:
+            body = exposition(app.state.runtime.live, [settings.queue])
+        except LiveUnavailable as exc:
+            raise Problem("broker-unavailable", f"metrics live in Redis, which is unreachable: {exc}") from None
+        return Response(body, media_type=CONTENT_TYPE_LATEST)
+
+    from .batches import router as batches
+    from .jobs import router
+    from .listing import router as listing
+
+    app.include_router(listing)
     app.include_router(router)
+    app.include_router(batches)
     return app
 
 

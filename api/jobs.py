@@ -17,6 +17,7 @@ from starlette.datastructures import UploadFile
 from services import jobs, presets
 from services.errors import AbstandInputError, PresetError
 from services.storage import ObjectNotFound, StorageError, content_type
+from worker import metrics, webhooks
 from worker.app import TASK_NAME
 from worker.state import LiveUnavailable
 
@@ -52,9 +53,11 @@ class Job(BaseModel):
     attempts: int | None = None
     timings: dict[str, float] = {}
     summary: dict[str, Any] | None = None
+    verdict: dict[str, Any] | None = None  # summary.verdict, at the top for a QA line (tolerance presets)
     artifacts: list[Artifact] = []
     error: dict[str, Any] | None = None
     note: str | None = None
+    webhook: dict[str, Any] | None = None  # {"url", "state", "attempts": [{"attempt", "at", "status_code", "error"}]}
 
 
 ERRORS = {code: {"content": {MEDIA_TYPE: {}}} for code in (401, 404, 409, 413, 415, 422, 503)}
@@ -144,13 +147,18 @@ async def submit_job(request: Request, tenant: str = Depends(tenant),
     return await run_in_threadpool(_submit, request, tenant, spec, files, idempotency_key)
 
 
-def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idempotency_key: str | None):
+def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idempotency_key: str | None,
+            job_id: str | None = None):
     runtime = _runtime(request)
     store, live, settings = runtime.store, runtime.live, runtime.settings
     try:
         presets.resolve(spec.preset, spec.overrides)
     except PresetError as exc:
         raise Problem("invalid-preset", str(exc), errors=exc.errors) from None
+    if spec.callback_url and not settings.webhook_secret:
+        raise Problem("invalid-job", "callback_url: this service has no webhook secret configured "
+                      "(ABSTAND_WEBHOOK_SECRET), so it cannot sign callbacks", errors=[
+                          {"loc": "callback_url", "msg": "webhooks are not configured"}])
     if not files:
         for side in ("reference", "actual"):
             try:
@@ -160,7 +168,7 @@ def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idem
             if _storage_errors(store.size, key) is None:
                 raise Problem("input-not-found", f"{side}: object {key!r} does not exist in the store",
                               errors=[{"loc": side, "msg": "no such object"}])
-    job_id = uuid.uuid4().hex
+    job_id = job_id or jobs.new_job_id()
     if idempotency_key:
         existing = _live_errors(live.claim_idempotency, tenant, idempotency_key, job_id)
         if existing:
@@ -190,6 +198,7 @@ def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idem
             except LiveUnavailable:
                 pass
             raise Problem("broker-unavailable", f"the job queue is unreachable, nothing was queued: {exc}") from None
+        metrics.count(live, "abstand_jobs_submitted_total")
     except Problem:
         if idempotency_key:
             try:
@@ -206,7 +215,7 @@ def _job_response(request: Request, tenant: str, job_id: str, status: int = 200)
                         headers={"Location": f"/v1/jobs/{job_id}"})
 
 
-def _find_job(request: Request, tenant: str, job_id: str) -> Job:
+def _find_job(request: Request, tenant: str, job_id: str, details: bool = True) -> Job:
     """Live state from Redis while the job runs; the manifest once it is done or when Redis has forgotten."""
     if not JOB_ID.match(job_id):
         raise Problem("unknown-job", f"no job {job_id!r}")
@@ -221,7 +230,7 @@ def _find_job(request: Request, tenant: str, job_id: str) -> Job:
     if record is None or record.get("state") in jobs.TERMINAL:
         manifest = _storage_errors(jobs.read_manifest, runtime.store, tenant, job_id)
         if manifest is not None:
-            return _from_manifest(request, manifest)
+            return _from_manifest(request, manifest, details)
     if record is None and live_down:
         raise Problem("broker-unavailable", f"job {job_id} has no manifest yet, and its live state is out of "
                       f"reach: {live_down}")
@@ -234,22 +243,18 @@ def _find_job(request: Request, tenant: str, job_id: str) -> Job:
                note=record.get("note"))
 
 
-def _from_manifest(request: Request, manifest: dict) -> Job:
+def _from_manifest(request: Request, manifest: dict, details: bool = True) -> Job:
+    """The status of a finished job; without ``details`` (the listing) no artifact URLs or webhook record."""
     runtime = _runtime(request)
     job_id, tenant = manifest["id"], manifest["tenant"]
-    artifacts = []
-    for item in manifest["artifacts"]:
-        key = jobs.artifact_key(tenant, job_id, item["name"])
-        url = runtime.store.presigned_url(key, runtime.settings.presign_expires) or str(
-            request.url_for("get_artifact", job_id=job_id, name=item["name"]))
-        artifacts.append(Artifact(url=url, **item))
-    done = manifest["state"] == "succeeded"
-    return Job(id=job_id, state=manifest["state"], labels=manifest.get("labels") or {},
-               created_at=manifest.get("created_at"), started_at=manifest.get("started_at"),
-               finished_at=manifest.get("finished_at"), attempts=manifest.get("attempts"),
-               progress=Progress(stage="uploading", fraction=1.0, overall=1.0) if done else None,
-               timings=manifest.get("timings") or {}, summary=manifest.get("summary"), artifacts=artifacts,
-               error=manifest.get("error"))
+    if not details:
+        manifest = dict(manifest, artifacts=[])
+    status = jobs.status_from_manifest(manifest, runtime.store, runtime.settings.presign_expires, lambda name: str(
+        request.url_for("get_artifact", job_id=job_id, name=name)))
+    if details and (manifest.get("spec") or {}).get("callback_url"):
+        status["webhook"] = _storage_errors(jobs.read_webhook, runtime.store, tenant, job_id) or {
+            "url": manifest["spec"]["callback_url"], "state": "pending", "attempts": []}
+    return Job.model_validate(status)
 
 
 @router.get("/jobs/{job_id}", response_model=Job, responses=ERRORS, summary="A job's state, progress and results")
@@ -257,8 +262,10 @@ def get_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
     return _find_job(request, tenant, job_id)
 
 
-@router.post("/jobs/{job_id}:cancel", response_model=Job, status_code=202, responses=ERRORS,
-             summary="Cancel a queued or running job")
+@router.delete("/jobs/{job_id}", response_model=Job, status_code=202, responses=ERRORS,
+               summary="Cancel a queued or running job (a running one stops at its next progress report)")
+@router.post("/jobs/{job_id}:cancel", response_model=Job, status_code=202, responses=ERRORS, deprecated=True,
+             summary="Cancel a job: the same as DELETE /v1/jobs/{job_id}")
 def cancel_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
     job = _find_job(request, tenant, job_id)
     if job.state not in jobs.TERMINAL:
@@ -268,6 +275,7 @@ def cancel_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
             record = _live_errors(runtime.live.get, job_id)
             manifest = jobs.build_manifest(record["job"], "cancelled")
             _storage_errors(jobs.write_manifest, runtime.store, manifest)
+            webhooks.job_ended(runtime, manifest, record["job"].get("queue"))
     return JSONResponse(_find_job(request, tenant, job_id).model_dump(mode="json"), status_code=202)
 
 

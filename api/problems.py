@@ -24,6 +24,7 @@ PROBLEMS = {
     "unknown-job": (404, "No such job"),
     "unknown-preset": (404, "No such preset"),
     "unknown-artifact": (404, "No such artifact"),
+    "unknown-batch": (404, "No such batch"),
     "not-found": (404, "No such resource"),
     "method-not-allowed": (405, "Method not allowed"),
     "idempotency-conflict": (409, "The same Idempotency-Key is in flight"),

@@ -24,7 +24,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 MESHES = Path(os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared" / "data" / "meshes"))
-ENGINES = ["abstand", "abstand-signed", "open3d", "open3d-signed", "libigl", "libigl-signed", "pcu",
+ENGINES = ["abstand", "abstand-signed", "abstand-cone30", "abstand-cone5", "open3d", "open3d-signed", "libigl",
+           "libigl-signed", "pcu",
            "kdtree-1M", "trimesh-20k"]
 SIGNED = {"abstand-signed", "open3d-signed", "libigl-signed"}
 
@@ -44,8 +45,13 @@ def _peak_mb() -> float:
     return _status_mb("VmHWM")
 
 
-def _engine(name: str, v: np.ndarray, f: np.ndarray, q: np.ndarray):
+def _engine(name: str, v: np.ndarray, f: np.ndarray, q: np.ndarray, n: np.ndarray):
     """A callable running one whole engine call; returns distances (signed: positive outside)."""
+    if name.startswith("abstand-cone"):
+        from services.distance import surface_distances
+
+        # the double cone of that half-angle around each sample's face normal (not comparable to the others)
+        return lambda: surface_distances(q, v, f, query_normals=n, cone_angle=float(name[12:])).distance
     if name.startswith("abstand"):
         from services.distance import surface_distances
 
@@ -90,9 +96,9 @@ def _engine(name: str, v: np.ndarray, f: np.ndarray, q: np.ndarray):
 
 
 def child(args) -> None:
-    v, f, q = np.load(args.v), np.load(args.f), np.load(args.q)
-    run = _engine(args.child, v, f, q)
-    _engine(args.child, v, f, q[:1000])()  # warm-up (imports, numba cache load) on a few points, not timed
+    v, f, q, n = np.load(args.v), np.load(args.f), np.load(args.q), np.load(args.n)
+    run = _engine(args.child, v, f, q, n)
+    _engine(args.child, v, f, q[:1000], n[:1000])()  # warm-up (imports, numba cache load) on a few points, not timed
     base = _rss_mb()  # inputs loaded, libraries imported: the delta is the call's own working memory
     times, cpu, out = [], [], None
     for _ in range(args.repeats):
@@ -120,7 +126,9 @@ def subdivide_to(v: np.ndarray, f: np.ndarray, faces: int):
 
 
 def make_queries(v, f, count: int, seed: int = 1):
-    """Area-weighted surface samples pushed along the face normal by up to +-2% of the bbox diagonal."""
+    """Area-weighted surface samples pushed along the face normal by up to +-2% of the bbox diagonal.
+
+    Returns (queries (N, 3), their face normals (N, 3), the diagonal)."""
     import trimesh
 
     mesh = trimesh.Trimesh(v, f, process=False)
@@ -128,7 +136,8 @@ def make_queries(v, f, count: int, seed: int = 1):
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
     points, face = trimesh.sample.sample_surface(mesh, count, seed=seed)
     offset = rng.uniform(-0.02, 0.02, (count, 1)) * diag
-    return np.ascontiguousarray(points + offset * mesh.face_normals[face]), diag
+    normals = np.ascontiguousarray(mesh.face_normals[face])
+    return np.ascontiguousarray(points + offset * normals), normals, diag
 
 
 def compile_time() -> float:
@@ -153,7 +162,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--engines", default=",".join(ENGINES))
     ap.add_argument("--child", help=argparse.SUPPRESS)
-    for k in ("v", "f", "q", "out"):
+    for k in ("v", "f", "q", "n", "out"):
         ap.add_argument(f"--{k}", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -164,15 +173,15 @@ def main() -> None:
     path = Path(args.mesh) if Path(args.mesh).exists() else MESHES / args.mesh
     mesh = trimesh.load(path, process=True, force="mesh")
     v, f = subdivide_to(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64), args.faces)
-    q, diag = make_queries(v, f, args.queries)
+    q, qn, diag = make_queries(v, f, args.queries)
     engines = args.engines.split(",")
     print(f"load average before: {os.getloadavg()[0]:.2f} (other work on the machine slows every engine)")
     print(f"{path.name}: {len(f):,} faces, {len(q):,} queries (surface samples +-2% of the diagonal "
           f"{diag:.4g}), {os.cpu_count()} cores, median of {args.repeats}", flush=True)
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        files = {k: os.path.join(tmp, f"{k}.npy") for k in "vfq"}
-        for k, a in zip("vfq", (v, f, q)):
+        files = {k: os.path.join(tmp, f"{k}.npy") for k in "vfqn"}
+        for k, a in zip("vfqn", (v, f, q, qn)):
             np.save(files[k], a)
         # Rounds of every engine in turn (one fresh process each), so that a burst of load from elsewhere on
         # the machine hits all engines alike rather than one.
@@ -183,7 +192,7 @@ def main() -> None:
                     continue  # failed in the first round
                 out = os.path.join(tmp, f"{name}.npy")
                 cmd = [sys.executable, __file__, "--child", name, "--repeats", "1", "--out", out,
-                       *[x for k in "vfq" for x in (f"--{k}", files[k])]]
+                       *[x for k in "vfqn" for x in (f"--{k}", files[k])]]
                 done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
                 if done.returncode != 0:
                     print(f"  {name}: failed: {done.stderr.strip().splitlines()[-1:]}", flush=True)
@@ -213,12 +222,14 @@ def main() -> None:
         label, scale = name, len(q) / n
         if scale != 1:
             label, t, c = f"{name} (x{scale:g} extrapolated)", t * scale, c * scale
-        err = "-" if ref is None else f"{np.abs(np.abs(d) - ref[:n]).max() / diag:.2e}"
+        err = "-" if ref is None or "cone" in name else f"{np.abs(np.abs(d) - ref[:n]).max() / diag:.2e}"
         flips = "-"
         if name in SIGNED and ref_sign is not None:
             away = np.abs(results["libigl-signed"][:n]) > 1e-9 * diag
             wrong = away & (np.sign(d) != ref_sign[:n])
-            flips = f"{int(wrong.sum())}" + (f" (max |d| {np.abs(d[wrong]).max() / diag:.1e} diag)" if wrong.any() else "")
+            flips = f"{int(wrong.sum())}"
+            if wrong.any():
+                flips += f" (max |d| {np.abs(d[wrong]).max() / diag:.1e} diag)"
         ratio = "-" if base is None else f"{t / base:.2f}"
         print(f"| {label} | {t:.3f} | {ratio} | {len(q) / t:,.0f} | {c:.2f} | {info['peak_mb']:.0f} "
               f"(+{info['peak_mb'] - info['base_mb']:.0f}) | {err} | {flips} |")

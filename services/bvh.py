@@ -1,10 +1,11 @@
 """A compiled bounding-volume hierarchy over triangles and its closest-point queries (numba, float64).
 
 The tree is built by binned SAH (16 bins, all three axes) into flat arrays in depth-first order (a node's
-left child is the next node, its right child is ``right[node]``). Queries run in blocks of consecutive, Morton-ordered points: each
-query starts with the previous query's closest triangle as its search bound, so most of the tree is pruned
-by squared box distance at once, and a triangle whose plane is already farther than the best point found
-is skipped before the exact point-triangle test.
+left child is the next node, its right child is ``right[node]``). Queries run in blocks of consecutive,
+Morton-ordered points: each query starts with the previous query's closest triangle as its search bound,
+so most of the tree is pruned by squared box distance at once, and a triangle whose plane is already
+farther than the best point found is skipped before the exact point-triangle test. A cone search whose
+warm start misses is first bounded by where the cone's axis line meets the mesh (a ray cast in the tree).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from .triangle import box_distance2, closest_point, cone_closest_point, sphere_outside_cone
+from .triangle import box_distance2, closest_point, cone_closest_point, line_box, line_hit, sphere_outside_cone
 
 LEAF_SIZE = 4
 _BINS = 16
@@ -213,6 +214,14 @@ def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, u
             d2, x, y, z, f = closest_point(tri, prev, px, py, pz)
         if d2 <= best and d2 < math.inf:
             best, bt, bf, cx, cy, cz = d2, prev, f, x, y, z
+    if use_cone and bt < 0:
+        # No warm start: without a bound the search would wander along the whole cone. The triangle where
+        # the axis meets the mesh gives one (its cone point is at most that far).
+        s, ta = _axis_bound(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, nx, ny, nz)
+        if ta >= 0:
+            d2, x, y, z = cone_closest_point(tri, ta, px, py, pz, nx, ny, nz, cos_t, sin_t)
+            if d2 <= best and d2 < math.inf:
+                best, bt, bf, cx, cy, cz = d2, ta, -1, x, y, z
     stack_n[0] = 0
     stack_d[0] = box_distance2(box, 0, 0, px, py, pz)
     sp = 1
@@ -261,6 +270,46 @@ def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, u
                 stack_n[sp], stack_d[sp] = rgt, dr
                 sp += 1
     return best, bt, bf, cx, cy, cz
+
+
+@njit(cache=True)
+def _axis_bound(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, nx, ny, nz):
+    """(|s|, triangle) of the nearest point where the cone's axis line p + s n meets the mesh (inf, -1 if
+    nowhere). That point lies in the cone, so its distance bounds the cone search from above."""
+    best = math.inf
+    bt = -1
+    stack_n[0] = 0
+    stack_d[0] = line_box(box, 0, 0, px, py, pz, nx, ny, nz)
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        node = stack_n[sp]
+        if stack_d[sp] >= best:
+            continue
+        cnt = count[node]
+        if cnt > 0:
+            for t in range(start[node], start[node] + cnt):
+                s = abs(line_hit(tri, t, px, py, pz, nx, ny, nz))
+                if s < best:
+                    best, bt = s, t
+            continue
+        dl = line_box(cbox, node, 0, px, py, pz, nx, ny, nz)
+        dr = line_box(cbox, node, 6, px, py, pz, nx, ny, nz)
+        if dl <= dr:
+            if dr < best:
+                stack_n[sp], stack_d[sp] = right[node], dr
+                sp += 1
+            if dl < best:
+                stack_n[sp], stack_d[sp] = node + 1, dl
+                sp += 1
+        else:
+            if dl < best:
+                stack_n[sp], stack_d[sp] = node + 1, dl
+                sp += 1
+            if dr < best:
+                stack_n[sp], stack_d[sp] = right[node], dr
+                sp += 1
+    return best, bt
 
 
 @njit(cache=True)
@@ -335,23 +384,3 @@ def query_chunk(box, cbox, right, start, count, tri, order, depth, q, idx, norma
             out_d[i] = res[j, 0]
             out_i[i] = ri[j]
             out_c[i, 0], out_c[i, 1], out_c[i, 2] = res[j, 1], res[j, 2], res[j, 3]
-
-
-@njit(parallel=True, cache=True)
-def morton_keys(q, lo, scale):
-    """Sort keys of points q (N, 3): the 30-bit Morton code in the box starting at lo (scale = 1023 / extent)
-    above the point's index in the low 33 bits, so that sorting the keys sorts the points along a Z-curve."""
-    n = q.shape[0]
-    out = np.empty(n, np.int64)
-    for i in prange(n):
-        code = 0
-        for k in range(3):
-            v = int((q[i, k] - lo[k]) * scale)
-            v = min(max(v, 0), 1023)
-            v = (v | (v << 16)) & 0x030000FF
-            v = (v | (v << 8)) & 0x0300F00F
-            v = (v | (v << 4)) & 0x030C30C3
-            v = (v | (v << 2)) & 0x09249249
-            code |= v << k
-        out[i] = (code << 33) | i
-    return out

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .bvh import build_bvh, morton_keys, query_chunk
+from .bvh import build_bvh, query_chunk
 from .errors import AbstandInputError
+from .morton import morton_order
 from .pseudonormals import merged_ids, pseudonormals
 
 CHUNK = 1 << 17  # queries per compiled call: bounds the temporaries, and progress is reported between chunks
@@ -78,20 +79,6 @@ def _bound2(max_distance) -> float:
 
 def _empty(n: int) -> DistanceResult:
     return DistanceResult(np.full(n, np.nan), np.full((n, 3), np.nan), np.full(n, -1, np.int64))
-
-
-def morton_order(points: np.ndarray) -> np.ndarray:
-    """Permutation that sorts (N, 3) points along a Z-order curve, so that neighbours in it are close."""
-    if len(points) == 0:
-        return np.zeros(0, np.int64)
-    lo = points.min(axis=0)
-    extent = float((points.max(axis=0) - lo).max())
-    scale = 1023.0 / extent if extent > 0 else 0.0
-    # One in-place sort of (code, index) packed in an int64: several times faster than a stable argsort.
-    keys = morton_keys(points, lo, scale)
-    keys.sort()
-    keys &= (1 << 33) - 1
-    return keys
 
 
 def _sign(towards_query: np.ndarray, normal: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import tempfile
 import time
 from collections.abc import Callable
@@ -17,7 +18,7 @@ from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from . import presets
 from .errors import AbstandInputError
@@ -48,7 +49,39 @@ class JobSpec(BaseModel):
                                                                    "(which may 'extends' a built-in).")
     overrides: dict[str, Any] = Field(default_factory=dict, description="Nested keys shaped like a preset.")
     labels: dict[str, str] = Field(default_factory=dict, description="Free key/values returned with the job.")
-    callback_url: str | None = Field(None, max_length=2048, description="Stored with the job for webhooks.")
+    callback_url: str | None = Field(None, max_length=2048, description="http(s) URL that gets the job's status, "
+                                                                      "signed, once it ends (see docs/service.md).")
+
+    @field_validator("callback_url")
+    @classmethod
+    def _http_only(cls, url: str | None) -> str | None:
+        from urllib.parse import urlsplit
+
+        if url is None:
+            return url
+        try:
+            parts = urlsplit(url)
+            parts.port  # noqa: B018 - raises ValueError for a bad port
+        except ValueError as exc:
+            raise ValueError(f"not a URL: {exc}") from None
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError("must be an http:// or https:// URL with a host")
+        return url
+
+
+def new_job_id(at: float | None = None) -> str:
+    """32 hex digits that sort by creation time (milliseconds first, then 80 random bits).
+
+    Object stores list keys in order, so the jobs folder listed in order is the jobs in creation order:
+    the listing and its cursor need no index besides the store.
+    """
+    ms = int((time.time() if at is None else at) * 1000)
+    return f"{ms:012x}{os.urandom(10).hex()}"
+
+
+def id_floor(at: float) -> str:
+    """The smallest job id created at or after ``at`` (epoch s), for a time range on the listing."""
+    return f"{int(at * 1000):012x}" + "0" * 20
 
 
 def tenant_prefix(tenant: str) -> str:
@@ -61,6 +94,14 @@ def job_prefix(tenant: str, job_id: str) -> str:
 
 def manifest_key(tenant: str, job_id: str) -> str:
     return job_prefix(tenant, job_id) + "manifest.json"
+
+
+def jobs_prefix(tenant: str) -> str:
+    return f"{tenant}/jobs/"
+
+
+def webhook_key(tenant: str, job_id: str) -> str:
+    return job_prefix(tenant, job_id) + "webhook.json"
 
 
 def artifact_key(tenant: str, job_id: str, name: str) -> str:
@@ -238,3 +279,39 @@ def read_manifest(store: Storage, tenant: str, job_id: str) -> dict | None:
         return json.loads(store.get_bytes(manifest_key(tenant, job_id)))
     except ObjectNotFound:
         return None
+
+
+def write_json(store: Storage, key: str, document: dict) -> int:
+    return store.put_bytes(key, json.dumps(document, indent=2, allow_nan=False).encode())
+
+
+def read_webhook(store: Storage, tenant: str, job_id: str) -> dict | None:
+    """The job's webhook delivery record (``{"url", "state", "attempts": [...]}``), or None before the first."""
+    from .storage import ObjectNotFound
+
+    try:
+        return json.loads(store.get_bytes(webhook_key(tenant, job_id)))
+    except ObjectNotFound:
+        return None
+
+
+def status_from_manifest(manifest: dict, store: Storage, presign_expires: int,
+                         artifact_url: Callable[[str], str]) -> dict:
+    """A finished job's status document (what ``GET /v1/jobs/{id}`` answers), from its manifest alone.
+
+    ``artifact_url(name)`` is the URL of an artifact where the store cannot presign one (the filesystem).
+    """
+    job_id, tenant = manifest["id"], manifest["tenant"]
+    artifacts = []
+    for item in manifest["artifacts"]:
+        url = store.presigned_url(artifact_key(tenant, job_id, item["name"]), presign_expires) or artifact_url(
+            item["name"])
+        artifacts.append(dict(item, url=url))
+    done = manifest["state"] == "succeeded"
+    summary = manifest.get("summary")
+    return {"id": job_id, "state": manifest["state"], "labels": manifest.get("labels") or {},
+            "created_at": manifest.get("created_at"), "started_at": manifest.get("started_at"),
+            "finished_at": manifest.get("finished_at"), "attempts": manifest.get("attempts"),
+            "progress": {"stage": "uploading", "fraction": 1.0, "overall": 1.0} if done else None,
+            "timings": manifest.get("timings") or {}, "summary": summary,
+            "verdict": (summary or {}).get("verdict"), "artifacts": artifacts, "error": manifest.get("error")}

@@ -48,6 +48,12 @@ class Settings(BaseSettings):
     storage_backoff: float = Field(1.0, ge=0, description="First retry delay (s); doubles each try.")
     record_ttl: int = Field(7 * 24 * 3600, ge=60, description="Live job records in Redis expire after (s).")
 
+    webhook_secret: str | None = Field(None, description="HMAC-SHA256 key signing webhook deliveries; "
+                                                         "jobs with a callback_url are refused without it.")
+    webhook_attempts: int = Field(5, ge=1, le=20, description="Deliveries tried per job before giving up.")
+    webhook_backoff: float = Field(2.0, ge=0, description="Delay before the first retry (s); doubles each try.")
+    webhook_timeout: float = Field(10.0, gt=0, le=60, description="One delivery's connect+read limit (s).")
+
     @model_validator(mode="after")
     def _limits_ordered(self) -> Settings:
         if not self.soft_time_limit < self.hard_time_limit:

@@ -75,6 +75,8 @@ class Storage(Protocol):
     def presigned_url(self, key: str, expires: int) -> str | None: ...
     def check(self) -> None: ...
     def key_from_uri(self, uri: str) -> str: ...
+    def children(self, prefix: str, start_after: str = "", limit: int = 1000) -> list[str]: ...
+    def objects(self, prefix: str, limit: int = 1000) -> list[str]: ...
 
 
 @contextmanager
@@ -151,6 +153,28 @@ class FileStorage:
                 self.root.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise StorageError(f"store {self.url} is not a writable folder: {exc}") from exc
+
+    def children(self, prefix: str, start_after: str = "", limit: int = 1000) -> list[str]:
+        """The first ``limit`` names (sorted) of the sub-folders directly under ``prefix`` after ``start_after``."""
+        folder = self._path(prefix.rstrip("/"))
+        try:
+            names = [p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")]
+        except FileNotFoundError:
+            return []
+        except OSError as exc:
+            raise StorageError(f"cannot list {prefix!r} in {self.url}: {exc.strerror or exc}") from exc
+        return sorted(name for name in names if name > start_after)[:limit]
+
+    def objects(self, prefix: str, limit: int = 1000) -> list[str]:
+        """The first ``limit`` names (sorted) of the objects directly under the folder ``prefix``."""
+        folder = self._path(prefix.rstrip("/"))
+        try:
+            names = [p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".tmp-")]
+        except FileNotFoundError:
+            return []
+        except OSError as exc:
+            raise StorageError(f"cannot list {prefix!r} in {self.url}: {exc.strerror or exc}") from exc
+        return sorted(names)[:limit]
 
     def key_from_uri(self, uri: str) -> str:
         parsed = urlparse(uri)
@@ -240,6 +264,35 @@ class S3Storage:
 
     def check(self) -> None:
         self._call("listing", "", self.client.list_objects_v2, Bucket=self.bucket, Prefix=self.prefix, MaxKeys=1)
+
+    def children(self, prefix: str, start_after: str = "", limit: int = 1000) -> list[str]:
+        """The first ``limit`` names (sorted) of the "folders" directly under ``prefix`` after ``start_after``."""
+        base = self._key(prefix.rstrip("/")) + "/"
+        # '~' sorts after every character of the keys inside a folder, so the listing resumes at the next one.
+        options = {"Bucket": self.bucket, "Prefix": base, "Delimiter": "/", "MaxKeys": min(limit, 1000)}
+        if start_after:
+            options["StartAfter"] = base + start_after + "/~"
+        names = []
+        while True:
+            page = self._call("listing", prefix, self.client.list_objects_v2, **options)
+            names += [item["Prefix"][len(base):].rstrip("/") for item in page.get("CommonPrefixes", [])]
+            if len(names) >= limit or not page.get("IsTruncated"):
+                break
+            options["ContinuationToken"] = page["NextContinuationToken"]
+        return sorted(name for name in names if name > start_after)[:limit]
+
+    def objects(self, prefix: str, limit: int = 1000) -> list[str]:
+        """The first ``limit`` names (sorted) of the objects directly under the "folder" ``prefix``."""
+        base = self._key(prefix.rstrip("/")) + "/"
+        options = {"Bucket": self.bucket, "Prefix": base, "Delimiter": "/", "MaxKeys": min(limit, 1000)}
+        names = []
+        while True:
+            page = self._call("listing", prefix, self.client.list_objects_v2, **options)
+            names += [item["Key"][len(base):] for item in page.get("Contents", [])]
+            if len(names) >= limit or not page.get("IsTruncated"):
+                break
+            options["ContinuationToken"] = page["NextContinuationToken"]
+        return sorted(names)[:limit]
 
     def key_from_uri(self, uri: str) -> str:
         parsed = urlparse(uri)

@@ -251,3 +251,50 @@ def sphere_outside_cone(box, i, o, px, py, pz, nx, ny, nz, cos_t, sin_t):
         return False
     # Outside when the angle to the axis line exceeds theta + angular radius; a little slack for rounding.
     return abs(cx * nx + cy * ny + cz * nz) < cos_sum * d * (1.0 - 1e-12)
+
+
+@njit(cache=True)
+def line_hit(tri, t, px, py, pz, nx, ny, nz):
+    """Parameter s of the point p + s n where the line meets triangle ``tri[t]`` (Möller–Trumbore, both
+    directions); NaN if it misses or runs parallel."""
+    e1x, e1y, e1z = tri[t, 3] - tri[t, 0], tri[t, 4] - tri[t, 1], tri[t, 5] - tri[t, 2]
+    e2x, e2y, e2z = tri[t, 6] - tri[t, 0], tri[t, 7] - tri[t, 1], tri[t, 8] - tri[t, 2]
+    hx, hy, hz = ny * e2z - nz * e2y, nz * e2x - nx * e2z, nx * e2y - ny * e2x
+    det = e1x * hx + e1y * hy + e1z * hz
+    if det == 0.0:
+        return math.nan
+    inv = 1.0 / det
+    sx, sy, sz = px - tri[t, 0], py - tri[t, 1], pz - tri[t, 2]
+    u = (sx * hx + sy * hy + sz * hz) * inv
+    if u < 0.0 or u > 1.0:
+        return math.nan
+    qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+    v = (nx * qx + ny * qy + nz * qz) * inv
+    if v < 0.0 or u + v > 1.0:
+        return math.nan
+    return (e2x * qx + e2y * qy + e2z * qz) * inv
+
+
+@njit(cache=True)
+def line_box(box, i, o, px, py, pz, nx, ny, nz):
+    """Smallest |s| with p + s n in the box ``box[i, o:o + 6]`` (slab test); inf if the line misses it."""
+    lo = -math.inf
+    hi = math.inf
+    for k in range(3):
+        p = px if k == 0 else py if k == 1 else pz
+        d = nx if k == 0 else ny if k == 1 else nz
+        if d == 0.0:
+            if p < box[i, o + k] or p > box[i, o + 3 + k]:
+                return math.inf
+        else:
+            a = (box[i, o + k] - p) / d
+            b = (box[i, o + 3 + k] - p) / d
+            if a > b:
+                a, b = b, a
+            lo = max(lo, a)
+            hi = min(hi, b)
+    if lo > hi:
+        return math.inf
+    if lo <= 0.0 <= hi:
+        return 0.0
+    return min(abs(lo), abs(hi))

@@ -21,6 +21,7 @@ class Runtime:
 
     def __init__(self, settings: Settings):
         self.settings = settings
+        self.celery = None  # the Celery app, to queue webhook deliveries from anywhere a job ends
 
     @cached_property
     def store(self):
@@ -69,9 +70,11 @@ def make_celery(settings: Settings) -> Celery:
         accept_content=["json"],
     )
     app.abstand = Runtime(settings)
-    from . import tasks
+    app.abstand.celery = app
+    from . import tasks, webhooks
 
     tasks.register(app)
+    webhooks.register(app)
     return app
 
 

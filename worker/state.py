@@ -54,7 +54,18 @@ class RedisLive:
         pipe = self.redis.pipeline()
         pipe.hset(key, mapping=_encode(fields))
         pipe.expire(key, self.ttl)
+        if fields.get("tenant"):  # the listing's view of jobs that have no manifest yet
+            pipe.zadd(PREFIX + "tenant-jobs:" + fields["tenant"], {job_id: 0})
+            pipe.expire(PREFIX + "tenant-jobs:" + fields["tenant"], self.ttl)
         self._do(pipe.execute)
+
+    def tenant_jobs(self, tenant: str, start_after: str, limit: int) -> list[str]:
+        """The tenant's job ids known to Redis, in order, after ``start_after`` (all score 0: lexical order)."""
+        low = f"({start_after}" if start_after else "-"
+        return self._do(self.redis.zrangebylex, PREFIX + "tenant-jobs:" + tenant, low, "+", 0, limit)
+
+    def forget_tenant_job(self, tenant: str, job_id: str) -> None:
+        self._do(self.redis.zrem, PREFIX + "tenant-jobs:" + tenant, job_id)
 
     def get(self, job_id: str) -> dict | None:
         raw = self._do(self.redis.hgetall, PREFIX + "job:" + job_id)
@@ -123,6 +134,24 @@ class RedisLive:
         """Only one watchdog recovers a given dead job."""
         return bool(self._do(self.redis.set, PREFIX + "recover:" + job_id, "1", nx=True, px=int(ttl * 1000)))
 
+    def add_metrics(self, increments: dict[str, float]) -> None:
+        """Add to the service-wide metric values (one hash that every API and worker process shares)."""
+        pipe = self.redis.pipeline(transaction=False)
+        for field, amount in increments.items():
+            pipe.hincrbyfloat(PREFIX + "metrics", field, amount)
+        self._do(pipe.execute)
+
+    def metrics(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self._do(self.redis.hgetall, PREFIX + "metrics").items()}
+
+    def queue_length(self, queue: str) -> int | None:
+        """Messages waiting in ``queue``: kombu's Redis list, plus its priority lists if any were used."""
+        names = [queue] + [f"{queue}\x06\x16{step}" for step in (3, 6, 9)]
+        pipe = self.redis.pipeline(transaction=False)
+        for name in names:
+            pipe.llen(name)
+        return sum(self._do(pipe.execute))
+
 
 class MemoryLive:
     """The same calls on dicts, for ``abstand serve`` (one process, no Redis)."""
@@ -132,6 +161,8 @@ class MemoryLive:
         self.jobs: dict[str, dict] = {}
         self.keys: dict[str, tuple[str, float]] = {}  # name -> (value, expiry; 0 = never)
         self.run_set: set[str] = set()
+        self.values: dict[str, float] = {}
+        self.by_tenant: dict[str, set[str]] = {}
 
     def _get(self, name):
         value, expiry = self.keys.get(name, (None, 0))
@@ -149,6 +180,16 @@ class MemoryLive:
     def create(self, job_id, fields):
         with self.lock:
             self.jobs[job_id] = _encode(fields)
+            if fields.get("tenant"):
+                self.by_tenant.setdefault(fields["tenant"], set()).add(job_id)
+
+    def tenant_jobs(self, tenant, start_after, limit):
+        with self.lock:
+            return sorted(i for i in self.by_tenant.get(tenant, ()) if i > start_after)[:limit]
+
+    def forget_tenant_job(self, tenant, job_id):
+        with self.lock:
+            self.by_tenant.get(tenant, set()).discard(job_id)
 
     def get(self, job_id):
         with self.lock:
@@ -224,6 +265,18 @@ class MemoryLive:
                 return False
             self._set("recover:" + job_id, "1", ttl)
             return True
+
+    def add_metrics(self, increments):
+        with self.lock:
+            for field, amount in increments.items():
+                self.values[field] = self.values.get(field, 0.0) + amount
+
+    def metrics(self):
+        with self.lock:
+            return dict(self.values)
+
+    def queue_length(self, queue):
+        return None  # the in-memory transport's queue is not visible from here
 
 
 _MEMORY = MemoryLive()

@@ -16,6 +16,7 @@ from services import jobs
 from services.errors import AbstandInputError
 from services.storage import StorageError
 
+from . import webhooks
 from .state import LiveUnavailable
 
 log = logging.getLogger("abstand.worker")
@@ -87,6 +88,7 @@ def fail(runtime, job: dict, problem: str, detail: str, *, state: str = "failed"
     except StorageError as exc:
         log.warning("job %s: no manifest written: %s", job["id"], exc)
     _quietly(runtime.live.update, job["id"], state=state, error=error, finished_at=manifest["finished_at"])
+    webhooks.job_ended(runtime, manifest, job.get("queue"))
 
 
 def _from_time_limit(exc: BaseException) -> bool:
@@ -179,6 +181,7 @@ def _run(runtime, job: dict, owner: str, starts: int, started: float) -> str:
                                 backoff=settings.storage_backoff)
         _quietly(live.update, job_id, state="succeeded", finished_at=manifest["finished_at"],
                  progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
+        webhooks.job_ended(runtime, manifest, job.get("queue"))
         return "succeeded"
     except SoftTimeLimitExceeded:
         fail(runtime, job, "time-limit", timed_out, attempts=starts)

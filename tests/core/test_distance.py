@@ -59,7 +59,8 @@ def test_random_triangle_soup_matches_brute_force():
     np.testing.assert_allclose(result.distance, brute_distances(queries, vertices, faces), rtol=0, atol=1e-12)
     # the reported point lies at the reported distance, on the reported triangle
     np.testing.assert_allclose(np.linalg.norm(result.closest - queries, axis=1), result.distance, atol=1e-12)
-    on_face = [brute_distances(result.closest[i : i + 1], vertices, faces[result.index[i]][None])[0] for i in range(700)]
+    on_face = [brute_distances(result.closest[i : i + 1], vertices, faces[result.index[i]][None])[0]
+               for i in range(700)]
     assert max(on_face) < 1e-12
 
 
@@ -220,7 +221,7 @@ def test_many_coincident_triangles_keep_the_tree_correct():
 
 
 def test_morton_order_is_a_permutation_that_keeps_neighbours_together():
-    from services.distance import morton_order
+    from services.morton import morton_order
 
     points = np.random.default_rng(10).random((5000, 3))
     order = morton_order(points)
@@ -244,3 +245,16 @@ def test_rigid_motion_of_mesh_and_queries_changes_no_distance(seed, shift):
     after = surface_distances(queries @ rotation.T + move, mesh.vertices @ rotation.T + move, mesh.faces, signed=True)
     np.testing.assert_allclose(after.distance, before.distance, atol=1e-9 * (1 + abs(shift)))
     assert (surface_distances(queries, mesh.vertices, mesh.faces).distance >= 0).all()
+
+
+def test_samples_mode_chunking_gives_identical_results_and_reports_progress():
+    rng = np.random.default_rng(11)
+    queries, targets = rng.random((1000, 3)), rng.random((500, 3))
+    normals = rng.normal(size=(1000, 3))
+    seen = []
+    parts = sample_distances(queries, targets, query_normals=normals, cone_angle=20, chunk_size=300,
+                             progress=seen.append)
+    whole = sample_distances(queries, targets, query_normals=normals, cone_angle=20)
+    np.testing.assert_array_equal(parts.distance, whole.distance)
+    np.testing.assert_array_equal(parts.index, whole.index)
+    assert seen == [0.3, 0.6, 0.9, 1.0]

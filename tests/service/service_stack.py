@@ -20,6 +20,7 @@ import httpx
 
 REPO = Path(__file__).resolve().parents[2]
 S3_KEY, S3_SECRET, BUCKET = "abstand-test", "abstand-test-secret", "abstand"
+WEBHOOK_SECRET = "abstand-test-webhook-secret"
 TERMINAL = ("succeeded", "failed", "cancelled")
 MESHES = ("fandisk.obj", "fandisk-20pct.obj", "spot.obj", "stanford-bunny.obj", "bunny-10pct.obj")
 FAST = {"sampling": {"count": 20000}, "export": {"formats": []}}  # about a second a job
@@ -220,6 +221,10 @@ def service_env(redis_url: str, s3_endpoint: str, **extra) -> dict:
         "ABSTAND_PROGRESS_INTERVAL": "0.2",
         "ABSTAND_STORAGE_ATTEMPTS": "3",
         "ABSTAND_STORAGE_BACKOFF": "0.5",
+        "ABSTAND_WEBHOOK_SECRET": WEBHOOK_SECRET,
+        "ABSTAND_WEBHOOK_ATTEMPTS": "4",
+        "ABSTAND_WEBHOOK_BACKOFF": "0.3",
+        "ABSTAND_WEBHOOK_TIMEOUT": "5",
         "PYTHONUNBUFFERED": "1",
     })
     env.update(extra)
@@ -264,3 +269,43 @@ def submit(client: httpx.Client, reference: str, actual: str, overrides=None, **
     response = client.post("/v1/jobs", json=body)
     assert response.status_code == 202, response.text
     return response.json()
+
+
+class WebhookReceiver:
+    """An HTTP server on loopback that records every POST; ``fail_first[path] = n`` answers 500 n times first."""
+
+    def __init__(self):
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        receiver = self
+        self.received: list[dict] = []
+        self.fail_first: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802 - the http.server interface
+                body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                with receiver.lock:
+                    seen = sum(1 for r in receiver.received if r["path"] == self.path)
+                    code = 500 if seen < receiver.fail_first.get(self.path, 0) else 200
+                    receiver.received.append({"path": self.path, "headers": dict(self.headers), "body": body,
+                                              "at": time.time(), "answered": code})
+                self.send_response(code)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+            def log_message(self, *args):
+                pass
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def requests(self, path: str) -> list[dict]:
+        with self.lock:
+            return [r for r in self.received if r["path"] == path]
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()

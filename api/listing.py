@@ -1,0 +1,107 @@
+"""``GET /v1/jobs``: a tenant's jobs in creation order, filtered, a page at a time.
+
+The store is the record: job ids sort by creation time (:func:`services.jobs.new_job_id`), so the
+tenant's ``jobs/`` folder listed in key order *is* the jobs in creation order, and a cursor is the last
+id seen (the listing resumes after it). Jobs without a manifest yet (queued, running) are merged in from
+a per-tenant sorted set in Redis. Nothing has to be rebuilt after a Redis flush: finished jobs come
+from their manifests, and jobs still live in Redis come from Redis. Filters on labels and state need the
+job's record, so one page reads at most ``SCAN`` candidates; a page may then hold fewer than ``limit``
+jobs while ``next_cursor`` says there is more to look at.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+from fastapi import APIRouter, Depends, Query, Request
+from pydantic import BaseModel
+
+from services import jobs
+from worker.state import LiveUnavailable
+
+from .auth import tenant
+from .jobs import ERRORS, JOB_ID, Job, _find_job, _runtime, _storage_errors
+from .problems import Problem
+
+router = APIRouter(prefix="/v1", tags=["jobs"])
+SCAN = 500  # candidates read per page at most
+
+
+class JobList(BaseModel):
+    jobs: list[Job]
+    next_cursor: str | None = None
+
+
+def _utc(at: datetime | None) -> datetime | None:
+    return at.replace(tzinfo=timezone.utc) if at is not None and at.tzinfo is None else at
+
+
+@router.get("/jobs", response_model=JobList, responses=ERRORS, summary="List your jobs, oldest first",
+            description="Filter by label with `label.<key>=<value>` (e.g. `?label.part=4711`; several must all "
+                        "match), by `state` (repeatable: any of them) and by creation time "
+                        "(`created_after` inclusive, `created_before` exclusive, ISO 8601). Pages of `limit` jobs; "
+                        "pass `next_cursor` as `cursor` for the next page (null: no more). Listed jobs carry no "
+                        "summary or artifacts (the verdict they do): GET /v1/jobs/{id} for those.")
+def list_jobs(request: Request, tenant: str = Depends(tenant),
+              state: list[str] = Query([], description="Only jobs in one of these states."),  # noqa: B008
+              created_after: datetime | None = Query(None), created_before: datetime | None = Query(None),
+              limit: int = Query(50, ge=1, le=200), cursor: str | None = Query(None, max_length=64)):
+    bad = sorted(set(state) - set(jobs.STATES))
+    if bad:
+        raise Problem("invalid-request", f"state: unknown state {bad[0]!r}; states: {', '.join(jobs.STATES)}",
+                      errors=[{"loc": "state", "msg": f"unknown state {bad[0]!r}"}])
+    if cursor is not None and not JOB_ID.match(cursor):
+        raise Problem("invalid-request", "cursor: not a cursor from a previous page",
+                      errors=[{"loc": "cursor", "msg": "invalid cursor"}])
+    labels = {}
+    for key, value in request.query_params.multi_items():
+        if key.startswith("label."):
+            if not key[len("label."):]:
+                raise Problem("invalid-request", "label.: name the label, e.g. label.part=4711",
+                              errors=[{"loc": key, "msg": "empty label name"}])
+            labels[key[len("label."):]] = value
+    after, before = _utc(created_after), _utc(created_before)
+    start = cursor or ""
+    if after is not None:  # ids start with their creation time: skip to it (a minute early: the id is
+        start = max(start, jobs.id_floor(after.timestamp() - 60)[:12])  # made just before created_at is)
+    runtime = _runtime(request)
+    prefix = jobs.jobs_prefix(tenant)
+    sources = [[name for name in _storage_errors(runtime.store.children, prefix, start, SCAN) if JOB_ID.match(name)]]
+    try:
+        sources.append(runtime.live.tenant_jobs(tenant, start, SCAN))
+    except LiveUnavailable:
+        pass  # finished jobs are still listed from the store
+    # Each source is complete up to its last id unless it was cut at SCAN; merge only up to that horizon.
+    horizon = min((source[-1] for source in sources if len(source) >= SCAN), default=None)
+    candidates = sorted({i for source in sources for i in source if horizon is None or i <= horizon})
+    found, last = [], None
+    for job_id in candidates:
+        if before is not None and job_id >= jobs.id_floor(before.timestamp() + 60):
+            return JobList(jobs=found)
+        last = job_id
+        try:
+            job = _find_job(request, tenant, job_id, details=False)
+        except Problem as exc:
+            if exc.slug != "unknown-job":
+                raise
+            try:
+                runtime.live.forget_tenant_job(tenant, job_id)  # its live record expired, and no manifest
+            except LiveUnavailable:
+                pass
+            continue
+        if _matches(job, state, labels, after, before):
+            found.append(job.model_copy(update={"summary": None, "artifacts": []}))
+            if len(found) == limit:
+                return JobList(jobs=found, next_cursor=job_id)
+    return JobList(jobs=found, next_cursor=last if horizon is not None else None)
+
+
+def _matches(job: Job, states: list[str], labels: dict, after, before) -> bool:
+    if states and job.state not in states:
+        return False
+    if any(job.labels.get(key) != value for key, value in labels.items()):
+        return False
+    created = datetime.fromisoformat(job.created_at) if job.created_at else None
+    if created is not None and ((after is not None and created < after) or (before is not None and created >= before)):
+        return False
+    return True
