@@ -126,7 +126,7 @@ def run_comparison(
 
     artifacts = [_write_samples(out_dir, result) for result in results.values()]
     if preset.export.formats:
-        from .export import write_exports  # the picture is optional for a numbers-only run
+        from .export import write_exports  # imported when needed: matplotlib is slow to import
 
         stage("exporting")
         artifacts += write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], results)
