@@ -263,3 +263,16 @@ def _cone_nearest(tree: cKDTree, q: np.ndarray, normals: np.ndarray, cos_t: floa
         todo = np.concatenate(still)
         k *= 2
     return d_out, j_out
+
+
+def warm_up() -> None:
+    """Compile the kernels (or load them from numba's cache) on a one-triangle mesh.
+
+    The first call in a fresh process otherwise pays several seconds of compilation inside the first
+    real query; the pipeline calls this first so that ``timings["distances"]`` is the distance work alone.
+    """
+    triangle = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    query, up = np.array([[0.2, 0.2, 1.0]]), np.array([[0.0, 0.0, 1.0]])
+    faces = np.array([[0, 1, 2]])
+    surface_distances(query, triangle, faces)
+    surface_distances(query, triangle, faces, signed=True, query_normals=up, cone_angle=30.0)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .distance import DistanceResult, sample_distances, surface_distances
+from .distance import DistanceResult, sample_distances, surface_distances, warm_up
 from .load import Surface, load_surface
 from .presets import Preset
 from .results import (
@@ -103,6 +103,9 @@ def run_comparison(
         report("sampling", (i + 1) / len(needed))
     done("sampling")
 
+    compile_started = time.perf_counter()
+    warm_up()
+    timings["compile"] = time.perf_counter() - compile_started
     stage("distances")
     lower, upper = _bounds(preset, scale)
     results: dict[str, DirectionResult] = {}

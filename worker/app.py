@@ -80,15 +80,10 @@ def make_celery(settings: Settings) -> Celery:
 
 def warm_up() -> None:
     """Compile the distance engine once in the parent, so every forked pool child starts warm."""
-    import numpy as np
-
     try:
-        from services.distance import surface_distances
+        from services.distance import warm_up as warm_up_engine
 
-        vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
-        faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], dtype=np.int64)
-        queries = np.array([[0.2, 0.2, 0.2], [2.0, 0.0, 0.0]])
-        surface_distances(queries, vertices, faces, signed=True, query_normals=np.tile([0.0, 0.0, 1.0], (2, 1)))
+        warm_up_engine()
     except Exception:  # warming is an optimisation; a broken engine shows in the first job instead
         log.warning("could not warm up the distance engine", exc_info=True)
 
@@ -99,7 +94,10 @@ def run_worker(concurrency: int | None = None) -> None:
     settings = get_settings()
     app = make_celery(settings)
     warm_up()
-    argv = ["worker", "--loglevel=INFO", "-Q", settings.queue, "--pool=prefork", "--without-gossip",
+    from .webhooks import queue_for
+
+    queues = f"{settings.queue},{queue_for(settings.queue)}"  # jobs, and the webhooks of jobs that ended
+    argv = ["worker", "--loglevel=INFO", "-Q", queues, "--pool=prefork", "--without-gossip",
             "--without-mingle"]
     if concurrency:
         argv.append(f"--concurrency={concurrency}")
