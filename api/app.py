@@ -131,9 +131,10 @@ def create_app(settings: Settings | None = None, celery_app=None) -> FastAPI:
 
         from worker.metrics import exposition
         from worker.state import LiveUnavailable
+        from worker.webhooks import queue_for
 
         try:
-            body = exposition(app.state.runtime.live, [settings.queue])
+            body = exposition(app.state.runtime.live, [settings.queue, queue_for(settings.queue)])
         except LiveUnavailable as exc:
             raise Problem("broker-unavailable", f"metrics live in Redis, which is unreachable: {exc}") from None
         return Response(body, media_type=CONTENT_TYPE_LATEST)

@@ -268,6 +268,8 @@ def get_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
              summary="Cancel a job: the same as DELETE /v1/jobs/{job_id}")
 def cancel_job(job_id: str, request: Request, tenant: str = Depends(tenant)):
     job = _find_job(request, tenant, job_id)
+    if job.state in ("succeeded", "failed"):
+        raise Problem("job-finished", f"job {job_id} already {job.state}; there is nothing to cancel")
     if job.state not in jobs.TERMINAL:
         runtime = _runtime(request)
         _live_errors(runtime.live.update, job_id, state="cancelled", finished_at=jobs.now())

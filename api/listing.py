@@ -44,7 +44,7 @@ def _utc(at: datetime | None) -> datetime | None:
                         "summary or artifacts (the verdict they do): GET /v1/jobs/{id} for those.")
 def list_jobs(request: Request, tenant: str = Depends(tenant),
               state: list[str] = Query([], description="Only jobs in one of these states."),  # noqa: B008
-              created_after: datetime | None = Query(None), created_before: datetime | None = Query(None),
+              created_after: datetime | None = Query(None), created_before: datetime | None = Query(None),  # noqa: B008
               limit: int = Query(50, ge=1, le=200), cursor: str | None = Query(None, max_length=64)):
     bad = sorted(set(state) - set(jobs.STATES))
     if bad:
@@ -74,13 +74,15 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
     # Each source is complete up to its last id unless it was cut at SCAN; merge only up to that horizon.
     horizon = min((source[-1] for source in sources if len(source) >= SCAN), default=None)
     candidates = sorted({i for source in sources for i in source if horizon is None or i <= horizon})
-    found, last = [], None
-    for job_id in candidates:
-        if before is not None and job_id >= jobs.id_floor(before.timestamp() + 60):
-            return JobList(jobs=found)
-        last = job_id
+    if before is not None:  # ids past the range's end (a minute late, as above) end the listing
+        bound = jobs.id_floor(before.timestamp() + 60)
+        if any(i >= bound for i in candidates):
+            horizon = None
+        candidates = [i for i in candidates if i < bound]
+
+    def resolve(job_id):
         try:
-            job = _find_job(request, tenant, job_id, details=False)
+            return _find_job(request, tenant, job_id, details=False)
         except Problem as exc:
             if exc.slug != "unknown-job":
                 raise
@@ -88,12 +90,16 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
                 runtime.live.forget_tenant_job(tenant, job_id)  # its live record expired, and no manifest
             except LiveUnavailable:
                 pass
-            continue
-        if _matches(job, state, labels, after, before):
+            return None
+
+    found = []
+    for job_id in candidates:  # one by one: in threads it was no faster (boto3 and JSON are CPU, the GIL)
+        job = resolve(job_id)
+        if job is not None and _matches(job, state, labels, after, before):
             found.append(job.model_copy(update={"summary": None, "artifacts": []}))
             if len(found) == limit:
                 return JobList(jobs=found, next_cursor=job_id)
-    return JobList(jobs=found, next_cursor=last if horizon is not None else None)
+    return JobList(jobs=found, next_cursor=candidates[-1] if horizon is not None and candidates else None)
 
 
 def _matches(job: Job, states: list[str], labels: dict, after, before) -> bool:
@@ -102,6 +108,4 @@ def _matches(job: Job, states: list[str], labels: dict, after, before) -> bool:
     if any(job.labels.get(key) != value for key, value in labels.items()):
         return False
     created = datetime.fromisoformat(job.created_at) if job.created_at else None
-    if created is not None and ((after is not None and created < after) or (before is not None and created >= before)):
-        return False
-    return True
+    return created is None or not ((after is not None and created < after) or (before is not None and created >= before))

@@ -28,6 +28,7 @@ PROBLEMS = {
     "not-found": (404, "No such resource"),
     "method-not-allowed": (405, "Method not allowed"),
     "idempotency-conflict": (409, "The same Idempotency-Key is in flight"),
+    "job-finished": (409, "The job has already finished"),
     "upload-too-large": (413, "The upload is over the size limit"),
     "unsupported-media-type": (415, "Unsupported content type"),
     "broker-unavailable": (503, "The job queue is unreachable"),

@@ -20,7 +20,10 @@ SERVE_QUEUE = f"abstand-serve-{os.getpid()}"  # in-memory queues are shared by e
 def start_worker_thread(app) -> threading.Thread:
     """Consume ``app``'s queue in a daemon thread of this process."""
     app.set_default()  # the worker thread runs tasks from the current app's registry (thread-local)
-    worker = app.WorkController(pool_cls="solo", concurrency=1, queues=[app.conf.task_default_queue],
+    from worker.webhooks import queue_for
+
+    queue = app.conf.task_default_queue
+    worker = app.WorkController(pool_cls="solo", concurrency=1, queues=[queue, queue_for(queue)],
                                 without_heartbeat=True, without_mingle=True, without_gossip=True,
                                 loglevel="INFO")
     thread = threading.Thread(target=worker.start, daemon=True, name="abstand-worker")

@@ -81,6 +81,8 @@ def _compare(args: argparse.Namespace) -> int:
     from .pipeline import STAGES, run_comparison
     from .presets import parse_set, resolve
 
+    if args.out.exists() and not args.out.is_dir():
+        raise AbstandInputError(f"--out {args.out}: exists and is not a folder")
     preset = resolve(args.preset, parse_set(args.assignments))
     if args.quiet or not sys.stderr.isatty():
         summary = run_comparison(args.reference, args.actual, preset, args.out)
@@ -113,12 +115,14 @@ def format_summary(summary: dict, out_dir: Path) -> str:
         lines.append(f"{name}: {stats['count']:,} samples" + (f" (excluded: {excluded})" if excluded else ""))
         if stats["count"]:
             lines.append("  " + "  ".join(f"{k} {stats[k]:.6g}" for k in ("min", "p50", "p90", "max", "mean", "rms")))
-            lines.append(f"  max {stats['relative']['max']:.4%} / mean {stats['relative']['mean']:.4%} of the diagonal")
+            if stats["relative"].get("max") is not None:
+                lines.append(f"  max {stats['relative']['max']:.4%} / mean {stats['relative']['mean']:.4%} "
+                             "of the diagonal")
         if "signed" in stats and stats["count"]:
             s = stats["signed"]
             lines.append(f"  signed min {s['min']:.6g}  max {s['max']:.6g}  mean {s['mean']:.6g}  "
                          f"inside {s['inside']:.1%}  outside {s['outside']:.1%}")
-    if "hausdorff" in summary:
+    if summary.get("hausdorff") is not None:
         lines.append(f"Hausdorff distance: {summary['hausdorff']:.6g}  (mean both ways {summary['symmetric']['mean']:.6g})")
     if "verdict" in summary:
         v = summary["verdict"]

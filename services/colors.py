@@ -75,10 +75,15 @@ def sample_map(name: str, t: np.ndarray) -> np.ndarray:
 # --- CIELAB (D65, sRGB): the standard formulas, checked in the tests against published values --------
 
 
+def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) sRGB in [0, 1] -> linear RGB in [0, 1] (the sRGB transfer function undone)."""
+    rgb = np.asarray(rgb, dtype=float)
+    return np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+
+
 def srgb_to_lab(rgb: np.ndarray) -> np.ndarray:
     """(..., 3) sRGB in [0, 1] -> (..., 3) CIELAB (L* 0..100) under D65."""
-    rgb = np.asarray(rgb, dtype=float)
-    linear = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    linear = srgb_to_linear(rgb)
     m = np.array(
         [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]]
     )

@@ -8,6 +8,7 @@ import numpy as np
 import pygltflib as gl
 from plyfile import PlyData, PlyElement
 
+from .colors import srgb_to_linear
 from .legend import LegendGeometry
 from .visual_scene import Part, Picture
 
@@ -87,7 +88,10 @@ class _Glb:
         attributes = gl.Attributes(POSITION=self.accessor(positions.astype(np.float32), gl.VEC3, gl.FLOAT,
                                                           gl.ARRAY_BUFFER, bounds=True))
         if rgba is not None:
-            attributes.COLOR_0 = self.accessor(rgba, gl.VEC4, gl.UNSIGNED_BYTE, gl.ARRAY_BUFFER, normalized=True)
+            # glTF's COLOR_0 is linear RGB (PLY and MTL carry sRGB): convert, in float for dark tones.
+            colour = rgba / 255.0
+            colour[:, :3] = srgb_to_linear(colour[:, :3])
+            attributes.COLOR_0 = self.accessor(colour.astype(np.float32), gl.VEC4, gl.FLOAT, gl.ARRAY_BUFFER)
         for key, (array, kind) in (extra or {}).items():
             setattr(attributes, key, self.accessor(array, kind, gl.FLOAT, gl.ARRAY_BUFFER))
         primitive = gl.Primitive(attributes=attributes, mode=mode, material=material)

@@ -85,7 +85,7 @@ def run_comparison(
         "actual": load_surface(actual, max_bytes=max_bytes, max_elements=max_elements),
     }
     done("loading")
-    warnings = _input_warnings(surfaces, preset)
+    warnings = _input_warnings(surfaces)
     scale = _scale(surfaces, preset)
 
     names = ["actual_to_reference"] + (["reference_to_actual"] if preset.directions == "both" else [])
@@ -211,12 +211,8 @@ def _status(distance: np.ndarray, lower: float | None, upper: float | None, cone
     return status
 
 
-def _input_warnings(surfaces: dict[str, Surface], preset: Preset) -> list[str]:
-    warnings = [f"{role}: {text}" for role, s in surfaces.items() for text in s.report.get("warnings", [])]
-    reference = surfaces["reference"]
-    if preset.distance.signed and not reference.is_point_cloud and not reference.report.get("consistently_oriented", True):
-        warnings.append("the reference is not consistently oriented: signs of signed distances are unreliable")
-    return warnings
+def _input_warnings(surfaces: dict[str, Surface]) -> list[str]:
+    return [f"{role}: {text}" for role, s in surfaces.items() for text in s.report.get("warnings", [])]
 
 
 def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings: list[str]) -> dict:

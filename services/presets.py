@@ -23,7 +23,7 @@ PRESET_VERSION = 1
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class Sampling(_Section):
@@ -213,6 +213,19 @@ class Preset(_Section):
     glyphs: Glyphs = Field(default_factory=Glyphs)
     legend: Legend = Field(default_factory=Legend)
     export: Export = Field(default_factory=Export)
+
+    @model_validator(mode="after")
+    def _tolerance_map(self) -> Preset:
+        # Refused here, before any distance runs, rather than when the picture is drawn.
+        if self.color.map == "tolerance":
+            if self.tolerance is None:
+                raise ValueError("color.map='tolerance' colours by the tolerance band: set tolerance.lower/upper")
+            value_range = self.color.range
+            if not isinstance(value_range, str) and not (
+                self.tolerance.lower < value_range[1] and self.tolerance.upper > value_range[0]
+            ):
+                raise ValueError("color.range must overlap the tolerance band [tolerance.lower, tolerance.upper]")
+        return self
 
 
 BUILTIN_DIR = Path(__file__).with_name("presets")

@@ -41,7 +41,8 @@ def write_histograms(stem: Path, summary: dict, picture: Picture, directions: li
             ax.set_ylabel("samples (log)")
         ax.set_title(name.replace("_", " "), fontsize=10, loc="left")
         excluded = {k: v for k, v in d.get("excluded", {}).items() if v}
-        text = f"n = {d['count']:,}   mean {d['mean']:.4g}   rms {d['rms']:.4g}   max {d['max']:.4g}"
+        text = (f"n = {d['count']:,}   mean {d['mean']:.4g}   rms {d['rms']:.4g}   max {d['max']:.4g}"
+                if d["count"] else "n = 0")
         if excluded:
             text += "\nexcluded: " + ", ".join(f"{k} {v:,}" for k, v in excluded.items())
         ax.set_title(text, fontsize=7.5, loc="right")

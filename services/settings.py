@@ -61,6 +61,12 @@ class Settings(BaseSettings):
         # Redis redelivers an unacked message after the visibility timeout even while it still runs.
         if not self.visibility_timeout > self.hard_time_limit:
             raise ValueError("ABSTAND_VISIBILITY_TIMEOUT must exceed ABSTAND_HARD_TIME_LIMIT")
+        # A retry waits in the worker as an unacked countdown message: past the visibility timeout Redis
+        # would hand it out twice.
+        if self.webhook_attempts > 1 and not self.webhook_backoff * 2 ** (self.webhook_attempts - 2) < \
+                self.visibility_timeout:
+            raise ValueError("ABSTAND_WEBHOOK_BACKOFF * 2^(ABSTAND_WEBHOOK_ATTEMPTS - 2), the longest webhook retry "
+                             "delay, must be below ABSTAND_VISIBILITY_TIMEOUT")
         if not self.heartbeat_interval < self.heartbeat_timeout:
             raise ValueError("ABSTAND_HEARTBEAT_INTERVAL must be below ABSTAND_HEARTBEAT_TIMEOUT")
         self.tenants_by_key()

@@ -23,7 +23,7 @@ SET_FUNCTIONS = ("min", "p50", "p75", "p90", "max", "mean")
 
 def _ranked(sorted_values: np.ndarray, percent: float) -> float:
     """The ``percent``-th ranked value of an ascending array (nearest rank, no interpolation)."""
-    rank = max(1, math.ceil(percent / 100.0 * len(sorted_values)))
+    rank = max(1, math.ceil(percent * len(sorted_values) / 100.0))  # percent/100 first would round 7% of 200 up to 15
     return float(sorted_values[rank - 1])
 
 
@@ -102,7 +102,7 @@ def direction_statistics(
 
 def _signed_statistics(kept: np.ndarray) -> dict:
     if len(kept) == 0:
-        return {"min": None, "max": None, "mean": None, "inside": None, "outside": None}
+        return {"min": None, "max": None, "mean": None, "rms": None, "inside": None, "outside": None}
     return {
         "min": float(kept.min()),
         "max": float(kept.max()),

@@ -15,6 +15,7 @@ from .colors import ColorScale, build_scale, single_color
 from .glyphs import auto_radius, choose_samples, faces_per_glyph, glyph_mesh, plan_glyphs
 from .legend import LegendText
 from .load import Surface
+from .normals import vertex_normals
 from .presets import Preset
 from .results import DirectionResult
 from .transparency import alpha_by_signed_distance, alpha_levels
@@ -91,7 +92,8 @@ def vertex_distances(surface: Surface, other: Surface, preset: Preset, upper: fl
     normals = _vertex_normals(surface) if d.cone_angle is not None else None
     common = dict(signed=d.signed, query_normals=normals, cone_angle=d.cone_angle, max_distance=upper)
     if other.is_point_cloud:
-        result = engine.sample_distances(surface.vertices, other.vertices, target_normals=other.point_normals, **common)
+        result = engine.sample_distances(surface.vertices, other.vertices, metric=d.metric,
+                                         target_normals=other.point_normals, **common)
     else:
         result = engine.surface_distances(surface.vertices, other.vertices, other.faces, **common)
     return np.asarray(result.distance, dtype=float)
@@ -100,9 +102,7 @@ def vertex_distances(surface: Surface, other: Surface, preset: Preset, upper: fl
 def _vertex_normals(surface: Surface) -> np.ndarray:
     if surface.faces is None:
         return surface.point_normals
-    import trimesh
-
-    return np.asarray(trimesh.Trimesh(surface.vertices, surface.faces, process=False).vertex_normals)
+    return vertex_normals(surface.vertices, surface.faces)
 
 
 def bounds_absolute(preset: Preset, reference: Surface, actual: Surface) -> tuple[float | None, float | None]:
@@ -197,10 +197,12 @@ def _coloured_part(role, surface, dist, scale, summary, preset, levels, result) 
     alpha = np.ones(len(faces))
     if preset.transparency.mode != "none" and preset.transparency.by_signed_distance:
         alpha = alpha_by_signed_distance(face_distance, levels, max(scale.high, 0.0))
-    edges = np.asarray(summary["directions"][ROLE_DIRECTION[role]]["histogram"]["edges"], dtype=float)
+    histogram = summary["directions"][ROLE_DIRECTION[role]]["histogram"]
+    edges = np.asarray(histogram["edges"], dtype=float)
+    binned = face_distance if histogram["signed"] else np.abs(face_distance)  # as the summary binned them
     bins = len(edges) - 1
-    index = np.searchsorted(edges, face_distance, side="right") - 1
-    index[face_distance == edges[-1]] = bins - 1  # the last bin is closed, as numpy's histogram
+    index = np.searchsorted(edges, binned, side="right") - 1
+    index[binned == edges[-1]] = bins - 1  # the last bin is closed, as numpy's histogram
     width = len(str(bins))
     groups = [f"{role}_bin{k:0{width}d}" for k in range(bins)] + [f"{role}_below_histogram",
                                                                     f"{role}_above_histogram", f"{role}_excluded"]
@@ -275,10 +277,14 @@ def _glyphs(summary, preset, results, shown_dirs, glyph_scale, picture, face_bud
         r = results[name]
         take = choose_samples(candidates[name], int(np.floor(min(g.count, len(candidates[name])) * share)),
                               preset.sampling.seed)
-        edges = np.asarray(summary["directions"][name]["histogram"]["edges"], dtype=float)
+        histogram = summary["directions"][name]["histogram"]
+        edges = np.asarray(histogram["edges"], dtype=float)
         d = r.result.distance[take]
-        index = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, len(edges) - 2)
+        index = np.clip(np.searchsorted(edges, d if histogram["signed"] else np.abs(d), side="right") - 1,
+                        0, len(edges) - 2)
         centers = (edges[index] + edges[index + 1]) / 2  # a glyph is coloured like its histogram bin
+        if not histogram["signed"]:
+            centers = np.copysign(centers, d)  # ... on the side of the surface it is on
         width = len(str(len(edges) - 1))
         names = [f"glyphs_{name}_bin{k:0{width}d}" for k in range(len(edges) - 1)]
         start.append(r.samples.points[take])

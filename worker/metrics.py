@@ -21,8 +21,7 @@ HELP = {
     "abstand_jobs_submitted_total": ("counter", "Jobs accepted by the API."),
     "abstand_jobs_finished_total": ("counter", "Jobs that reached a terminal state, by state."),
     "abstand_job_failures_total": ("counter", "Failed jobs by error type."),
-    "abstand_webhook_deliveries_total": ("counter", "Webhook delivery attempts by outcome "
-                                                    "(delivered, retried, failed)."),
+    "abstand_webhook_deliveries_total": ("counter", "Webhook attempts by outcome (delivered, retried, failed)."),
     STAGE_HISTOGRAM: ("histogram", "Duration of each stage of succeeded jobs."),
 }
 

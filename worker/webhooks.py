@@ -1,9 +1,11 @@
 """Webhooks: when a job ends, POST its status to its ``callback_url``, signed, retried with backoff.
 
-Each delivery attempt is a Celery task of its own on the job's queue (``abstand.deliver_webhook``):
-it holds a pool child for at most ``webhook_timeout`` (plus a little), and a retry is a new task with a
-countdown, not a sleep, so a slow or dead receiver never keeps a worker from its next job for long. A
-task (acks_late) also survives a worker crash, which a thread would not. Every attempt (time, status
+Each delivery attempt is a Celery task of its own (``abstand.deliver_webhook``) on a queue beside the
+job's, ``<queue>.webhooks``, that every worker also consumes: Celery takes from its queues in turn, so a
+callback waits for the next free pool child, not behind the whole backlog of jobs (measured: 30 s behind
+100 queued jobs on the job queue itself). An attempt holds a child for at most ``webhook_timeout`` (plus a
+little), and a retry is a new task with a countdown, not a sleep, so a slow or dead receiver never keeps
+a worker from its next job for long. A task (acks_late) also survives a worker crash; a thread would not. Every attempt (time, status
 code or error) is appended to ``<tenant>/jobs/<id>/webhook.json``, which the job's status shows.
 
 Signature: ``Abstand-Signature: t=<unix seconds>,v1=<hex HMAC-SHA256(secret, f"{t}." + raw body)>``.
@@ -31,6 +33,11 @@ def sign(secret: str, body: bytes, timestamp: int) -> str:
     return f"t={timestamp},v1={mac}"
 
 
+def queue_for(queue: str) -> str:
+    """The webhook queue beside job queue ``queue``."""
+    return f"{queue}.webhooks"
+
+
 def job_ended(runtime, manifest: dict, queue: str | None = None) -> None:
     """Everything that follows a terminal state: count it, and queue its webhook if it has one."""
     metrics.job_ended(runtime.live, manifest)
@@ -38,7 +45,8 @@ def job_ended(runtime, manifest: dict, queue: str | None = None) -> None:
         return
     queue = queue or runtime.settings.queue
     try:
-        runtime.celery.send_task(TASK_NAME, args=[manifest["tenant"], manifest["id"], 1, queue], queue=queue)
+        runtime.celery.send_task(TASK_NAME, args=[manifest["tenant"], manifest["id"], 1, queue],
+                                 queue=queue_for(queue))
     except Exception as exc:  # noqa: BLE001 - the broker is down; the job itself is done and recorded
         log.warning("job %s: webhook not queued: %s", manifest["id"], exc)
 
@@ -96,5 +104,6 @@ def deliver(self, tenant: str, job_id: str, attempt: int, queue: str) -> str:
     retry(jobs.write_json, store, jobs.webhook_key(tenant, job_id), record)
     metrics.count(runtime.live, "abstand_webhook_deliveries_total", outcome=outcome)
     if outcome == "retried":
-        self.app.send_task(TASK_NAME, args=[tenant, job_id, attempt + 1, queue], queue=queue, countdown=delay)
+        self.app.send_task(TASK_NAME, args=[tenant, job_id, attempt + 1, queue], queue=queue_for(queue),
+                           countdown=delay)
     return outcome

@@ -42,3 +42,22 @@ def test_presets_lists_builtins_and_shows_one_resolved(capsys):
     assert main(["presets", "show", "scan-alignment"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["directions"] == "both" and shown["distance"]["cone_angle"] == 30
+
+
+def test_out_pointing_at_a_file_exits_2(meshes_dir, tmp_path, capsys):
+    target = tmp_path / "a-file"
+    target.write_text("")
+    assert main(["compare", str(meshes_dir / "fandisk.obj"), str(meshes_dir / "fandisk-20pct.obj"),
+                 "--out", str(target)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+
+
+def test_every_sample_excluded_still_gives_a_summary_and_pictures(meshes_dir, tmp_path, capsys):
+    code = main(["compare", str(meshes_dir / "fandisk.obj"), str(meshes_dir / "fandisk-20pct.obj"),
+                 "--preset", "symmetric", "--set", "sampling.count=2000", "--set", "distance.lower_bound=1000",
+                 "--set", 'export.formats=["histogram"]', "--out", str(tmp_path)])
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["hausdorff"] is None
+    assert all(d["count"] == 0 and d["excluded"]["lower_bound"] == 2000 for d in summary["directions"].values())
+    assert (tmp_path / "histogram.png").stat().st_size > 0

@@ -105,3 +105,16 @@ def test_json_schema_is_published_and_forbids_unknown_keys():
     assert schema["additionalProperties"] is False
     assert "sampling" in schema["properties"] and "extends" in schema["properties"]
     assert schema["$defs"]["Sampling"]["additionalProperties"] is False
+
+
+def test_infinite_or_nan_values_are_refused_up_front():
+    for overrides in ({"distance": {"upper_bound": float("inf")}}, {"sampling": {"density": float("nan"), "count": None}}):
+        with pytest.raises(PresetError, match="finite"):
+            presets.resolve("asymmetric", overrides)
+
+
+def test_the_tolerance_map_needs_a_band_that_its_range_overlaps():
+    with pytest.raises(PresetError, match="tolerance.lower/upper"):
+        presets.resolve("asymmetric", {"color": {"map": "tolerance"}})
+    with pytest.raises(PresetError, match="overlap"):
+        presets.resolve("tolerance", {"tolerance": {"lower": -0.01, "upper": 0.01}, "color": {"range": [0.02, 0.05]}})

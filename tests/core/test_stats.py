@@ -75,3 +75,9 @@ def test_verdict_fails_on_one_sample_out_of_band_and_points_at_it():
     relaxed = verdict(distance, np.zeros(4, np.uint8), points, Tolerance(lower=-0.1, upper=0.1, min_share=0.7),
                       signed=True)
     assert relaxed["pass"] is True
+
+
+def test_extra_percentiles_use_the_nearest_rank_without_float_round_up():
+    # 7% of 200 samples is rank 14 exactly; 7 / 100 * 200 in floats is 14.000000000000002.
+    stats = _stats(np.arange(1, 201), percentiles=[7, 14, 28, 55])
+    assert stats["percentiles"] == {"p7": 14, "p14": 28, "p28": 56, "p55": 110}

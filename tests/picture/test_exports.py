@@ -217,11 +217,11 @@ def test_glb_read_by_pygltflib_has_vertex_colours_alpha_and_legend(runs, preset)
     colours = decode(gltf, actual.attributes.COLOR_0)
     assert len(colours) == 3 * len(run.actual.faces)
     reference = nodes["reference"].primitives[0]
-    ref_alpha = decode(gltf, reference.attributes.COLOR_0)[:, 3] / 255
+    ref_alpha = decode(gltf, reference.attributes.COLOR_0)[:, 3]  # float RGBA, linear RGB (the glTF spec)
     if preset == "asymmetric":
         assert gltf.materials[reference.material].alphaMode == "BLEND"
         assert np.allclose(ref_alpha, run.preset.transparency.reference_alpha, atol=1 / 255)
-        assert (colours[:, 3] == 255).all() and gltf.materials[actual.material].alphaMode == "OPAQUE"
+        assert (colours[:, 3] == 1.0).all() and gltf.materials[actual.material].alphaMode == "OPAQUE"
     else:  # inside opaque, outside transparent
         per_face = decode(gltf, reference.attributes._FACE_DISTANCE)[::3, 0]
         face_alpha = ref_alpha.reshape(-1, 3)[:, 0]
@@ -229,7 +229,11 @@ def test_glb_read_by_pygltflib_has_vertex_colours_alpha_and_legend(runs, preset)
         assert (face_alpha < 1).any()
     kd, low, high = step_colour_lookup(run, read_mtl(run.out / "scene.mtl"))
     legend = decode(gltf, nodes["legend"].primitives[0].attributes.COLOR_0)[: 4 * len(kd), :3]
-    assert np.abs(legend.reshape(-1, 4, 3)[:, 0] - np.round(kd * 255)).max() <= 1
+    # glTF vertex colours are linear: encoded back to sRGB (IEC 61966-2-1) they are the MTL's Kd bytes
+    linear = legend.reshape(-1, 4, 3)[:, 0]
+    srgb = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+    assert np.abs(srgb * 255 - np.round(kd * 255)).max() <= 1
+    assert np.abs(linear - kd).max() > 0.01  # and they are not the sRGB values themselves
     assert gltf.asset.extras["legend"] == "legend.png"
     assert gltf.images[0].mimeType == "image/png"
 

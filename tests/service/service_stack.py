@@ -283,7 +283,7 @@ class WebhookReceiver:
         self.lock = threading.Lock()
 
         class Handler(BaseHTTPRequestHandler):
-            def do_POST(self):  # noqa: N802 - the http.server interface
+            def do_POST(self):  # the http.server interface names it
                 body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
                 with receiver.lock:
                     seen = sum(1 for r in receiver.received if r["path"] == self.path)

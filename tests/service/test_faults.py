@@ -180,8 +180,15 @@ def test_stopping_redis_gives_503_on_submit_keeps_serving_finished_jobs_and_queu
         assert served.status_code == 200 and served.json()["summary"] == finished["summary"]
         assert fclient.get(f"/v1/jobs/{queued}").status_code == 503  # unknown until Redis is back
         assert httpx.get(f"{fault_api}/readyz").status_code == 503
+        metrics = fclient.get("/metrics")
+        assert metrics.status_code == 503 and metrics.json()["type"] == "/problems/broker-unavailable"
+        listing = fclient.get("/v1/jobs", params={"created_after": finished["created_at"]})
+        assert listing.status_code == 200  # finished jobs are listed from their manifests alone
+        assert [(j["id"], j["state"]) for j in listing.json()["jobs"]] == [(finished["id"], "succeeded")]
     finally:
         redis_server.start()
+    listing = fclient.get("/v1/jobs", params={"created_after": finished["created_at"]}).json()["jobs"]
+    assert [(j["id"], j["state"]) for j in listing] == [(finished["id"], "succeeded"), (queued, "queued")]
     workers("w-after")
     final = wait_job(fclient, queued, timeout=60)[-1]
     assert final["state"] == "succeeded", final["error"]

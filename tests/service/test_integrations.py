@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import itertools
 import json
 import time
 import uuid
+from datetime import datetime
 
 import httpx
 import pytest
@@ -50,7 +52,7 @@ def test_a_finished_job_posts_its_signed_status_and_retries_while_the_receiver_a
     assert [d["answered"] for d in deliveries] == [500, 500, 200]
     assert all(verify(d) for d in deliveries)
     assert not verify(deliveries[-1], secret="another-secret")
-    gaps = [b["at"] - a["at"] for a, b in zip(deliveries, deliveries[1:])]
+    gaps = [b["at"] - a["at"] for a, b in itertools.pairwise(deliveries)]
     assert gaps[0] >= 0.3 and gaps[1] >= 0.6, gaps  # ABSTAND_WEBHOOK_BACKOFF=0.3, doubling
     assert [d["headers"]["Abstand-Delivery"] for d in deliveries] == [f"{job['id']}.{n}" for n in (1, 2, 3)]
     assert deliveries[-1]["headers"]["Abstand-Event"] == "job.succeeded"
@@ -164,7 +166,19 @@ def test_delete_cancels_a_running_job_which_stops_and_says_so(client, stored_mes
     assert status["state"] == "cancelled" and status["error"] is None
     delivery = wait_for(lambda: receiver.requests(path), 30, "the cancelled job's webhook")[0]
     assert delivery["headers"]["Abstand-Event"] == "job.cancelled" and verify(delivery)
+    again = client.delete(f"/v1/jobs/{job['id']}")
+    assert again.status_code == 202 and again.json()["state"] == "cancelled"  # cancelling twice is fine
     assert client.delete(f"/v1/jobs/{'0' * 32}").status_code == 404
+
+
+def test_delete_of_a_finished_job_is_refused_and_changes_nothing(client, stored_meshes):
+    job = submit(client, stored_meshes["fandisk.obj"], stored_meshes["fandisk-20pct.obj"])
+    final = wait_job(client, job["id"])[-1]
+    for response in (client.delete(f"/v1/jobs/{job['id']}"), client.post(f"/v1/jobs/{job['id']}:cancel")):
+        assert response.status_code == 409 and response.json()["type"] == "/problems/job-finished"
+    after = client.get(f"/v1/jobs/{job['id']}").json()
+    unsigned = ("artifacts",)  # presigned URLs carry the time of signing
+    assert {k: v for k, v in after.items() if k not in unsigned} == {k: v for k, v in final.items() if k not in unsigned}
 
 
 def scrape(client) -> dict[tuple[str, tuple], float]:
@@ -203,3 +217,37 @@ def test_metrics_parse_as_prometheus_text_and_move_with_the_jobs_of_every_proces
                      if name == "abstand_stage_duration_seconds_bucket" and dict(labels)["stage"] == "distances")
     assert [v for _, v in buckets] == sorted(v for _, v in buckets)  # cumulative
     assert buckets[-1] == (float("inf"), after[("abstand_stage_duration_seconds_count", (("stage", "distances"),))])
+
+
+def test_delete_cancels_a_queued_job_before_any_worker_starts_it(client, stored_meshes, receiver):
+    long = {"sampling": {"count": 1_000_000}, "export": {"formats": []}}
+    busy = [submit(client, stored_meshes["stanford-bunny.obj"], stored_meshes["bunny-10pct.obj"], long)
+            for _ in range(2)]  # the session worker's two pool children
+    for job in busy:
+        wait_job(client, job["id"], until=("running",), interval=0.02)
+    path = f"/queued/{uuid.uuid4().hex}"
+    waiting = submit(client, stored_meshes["fandisk.obj"], stored_meshes["fandisk-20pct.obj"],
+                     callback_url=receiver.url + path)
+    assert client.get(f"/v1/jobs/{waiting['id']}").json()["state"] == "queued"
+    response = client.delete(f"/v1/jobs/{waiting['id']}")
+    assert response.status_code == 202 and response.json()["state"] == "cancelled"
+    for job in busy:
+        assert client.delete(f"/v1/jobs/{job['id']}").json()["state"] == "cancelled"
+    for job in busy:
+        wait_for(lambda j=job: client.get(f"/v1/jobs/{j['id']}").json()["finished_at"], 30, "the busy jobs to stop")
+    delivery = wait_for(lambda: receiver.requests(path), 30, "the queued job's webhook")[0]
+    assert json.loads(delivery["body"])["state"] == "cancelled" and verify(delivery)
+    final = client.get(f"/v1/jobs/{waiting['id']}").json()
+    assert final["state"] == "cancelled" and final["started_at"] is None and final["attempts"] is None
+
+
+def test_a_webhook_is_delivered_before_the_jobs_queued_behind_its_job_start(client, stored_meshes, receiver):
+    path = f"/backlog/{uuid.uuid4().hex}"
+    first = submit(client, stored_meshes["fandisk.obj"], stored_meshes["fandisk-20pct.obj"],
+                   callback_url=receiver.url + path)
+    backlog = [submit(client, stored_meshes["fandisk.obj"], stored_meshes["fandisk-20pct.obj"]) for _ in range(6)]
+    delivered = wait_for(lambda: receiver.requests(path), 60, "the webhook")[0]["at"]
+    starts = [datetime.fromisoformat(wait_job(client, job["id"])[-1]["started_at"]).timestamp() for job in backlog]
+    assert wait_job(client, first["id"])[-1]["state"] == "succeeded"
+    # Its own queue: the callback went out at the next free pool child, not after the whole backlog.
+    assert max(starts) > delivered

@@ -35,3 +35,9 @@ def test_a_bad_environment_is_one_clear_error_naming_the_variable(monkeypatch):
             get_settings()
     finally:
         get_settings.cache_clear()
+
+
+def test_settings_refuse_a_webhook_retry_delay_past_the_visibility_timeout():
+    with pytest.raises(ValueError, match="WEBHOOK_BACKOFF"):
+        Settings(webhook_backoff=400, webhook_attempts=6, visibility_timeout=3600)  # last delay 400 * 2^4 = 6400 s
+    assert Settings(webhook_backoff=400, webhook_attempts=5).webhook_attempts == 5  # last delay 3200 s < 3600 s

@@ -39,6 +39,18 @@ def test_objects_round_trip_from_bytes_files_and_open_handles(store, tmp_path):
     store.check()
 
 
+def test_folders_and_objects_list_in_key_order_and_resume_after_a_name(store):
+    for key in ("t/jobs/b2/manifest.json", "t/jobs/a1/artifacts/x.npz", "t/jobs/c3/manifest.json", "t/jobs/loose.txt",
+                "t/scans/p2.obj", "t/scans/p1.ply", "t/scans/deeper/p3.obj"):
+        store.put_bytes(key, b"x")
+    assert store.children("t/jobs/") == ["a1", "b2", "c3"]
+    assert store.children("t/jobs/", start_after="a1") == ["b2", "c3"]
+    assert store.children("t/jobs/", start_after="b", limit=1) == ["b2"]
+    assert store.children("t/nothing/") == []
+    assert store.objects("t/scans") == ["p1.ply", "p2.obj"]  # not the sub-folder's
+    assert store.objects("t/scans/", limit=1) == ["p1.ply"]
+
+
 def test_a_missing_object_is_an_input_error_naming_the_key(store):
     with pytest.raises(ObjectNotFound, match="t/missing.obj"):
         store.get_bytes("t/missing.obj")
