@@ -156,25 +156,22 @@ class FileStorage:
 
     def children(self, prefix: str, start_after: str = "", limit: int = 1000) -> list[str]:
         """The first ``limit`` names (sorted) of the sub-folders directly under ``prefix`` after ``start_after``."""
-        folder = self._path(prefix.rstrip("/"))
-        try:
-            names = [p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")]
-        except FileNotFoundError:
-            return []
-        except OSError as exc:
-            raise StorageError(f"cannot list {prefix!r} in {self.url}: {exc.strerror or exc}") from exc
+        names = [p.name for p in self._entries(prefix) if p.is_dir() and not p.name.startswith(".")]
         return sorted(name for name in names if name > start_after)[:limit]
 
     def objects(self, prefix: str, limit: int = 1000) -> list[str]:
         """The first ``limit`` names (sorted) of the objects directly under the folder ``prefix``."""
-        folder = self._path(prefix.rstrip("/"))
+        names = [p.name for p in self._entries(prefix) if p.is_file() and not p.name.startswith(".tmp-")]
+        return sorted(names)[:limit]
+
+    def _entries(self, prefix: str) -> list[Path]:
+        """What lies directly in the folder ``prefix`` (nothing if it does not exist)."""
         try:
-            names = [p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".tmp-")]
+            return list(self._path(prefix.rstrip("/")).iterdir())
         except FileNotFoundError:
             return []
         except OSError as exc:
             raise StorageError(f"cannot list {prefix!r} in {self.url}: {exc.strerror or exc}") from exc
-        return sorted(names)[:limit]
 
     def key_from_uri(self, uri: str) -> str:
         parsed = urlparse(uri)

@@ -1,0 +1,478 @@
+"""The job service end to end on a real stack on loopback: QA-line latency, throughput, status latency.
+
+Starts redis-server, SeaweedFS (``weed mini``), Celery workers and the API on free loopback ports with
+the test helpers (``tests/service/service_stack.py``), runs three measurements and prints tables; every
+server it started is stopped at the end, also on Ctrl-C, SIGTERM or an error.
+
+1. **QA line**: ``ogre.obj`` (124,008 faces, the nominal) against a ~70k-face scan made from it (pymeshlab
+   quadric edge collapse to 70,000 faces, then seeded Gaussian vertex noise of sigma 0.05% of the
+   diagonal), preset ``asymmetric`` with ``sampling.count = 1,000,000``, with its default exports and with
+   ``export.formats = []`` (numbers only), on one worker process with one pool child. End to end is the
+   client's clock from sending ``POST /v1/jobs`` to the first ``GET /v1/jobs/{id}`` (polled every 50 ms)
+   that says ``succeeded``. Compared against the bare distance time of the same comparison: the job's
+   own ``summary.timings.distances``, and that of ``services.pipeline.run_comparison`` run in this process
+   on local files. Goal: end to end <= 1.5 x distances + 1 s.
+2. **Throughput**: N small jobs (fandisk.obj vs fandisk-20pct.obj, 20,000 samples, no exports) submitted at
+   once from N threads to one worker with two pool children: submission latency (POST to 202) and jobs
+   per minute (first POST to the last job's ``finished_at``).
+3. **Status latency**: ``GET /v1/jobs/{id}`` from 4 threads at ~20 Hz each, round-robin over a batch of
+   small jobs while they run on that worker; split by the answer's state (queued/running come from Redis,
+   succeeded from the job's manifest in the object store).
+
+    . .venv/bin/activate
+    python bench/bench_service.py                 # about 3 to 4 minutes on 2 cores
+    python bench/bench_service.py --repeats 5 --json results.json
+
+Settings are production defaults (heartbeat 5 s, progress every 0.5 s, watchdog 10 s) except the
+time limits (300 / 330 s); the store is SeaweedFS over S3 (SigV4), as in the tests but without their
+fault proxy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from contextlib import ExitStack
+from datetime import datetime
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+for path in (REPO, REPO / "tests" / "service"):
+    if str(path) not in sys.path:
+        sys.path.insert(0, str(path))
+
+import httpx  # noqa: E402
+import numpy as np  # noqa: E402
+import service_stack as ss  # noqa: E402
+
+MESHES = Path(os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared" / "data" / "meshes"))
+TENANT, KEY = "tenant-a", "key-a"
+QA_COUNT = 1_000_000
+QA_VARIANTS = {
+    "exports (preset default)": {"sampling": {"count": QA_COUNT}},
+    "numbers only": {"sampling": {"count": QA_COUNT}, "export": {"formats": []}},
+}
+SMALL = {"sampling": {"count": 20000}, "export": {"formats": []}}
+STAGES = ("fetching", "loading", "sampling", "compile", "distances", "statistics", "exporting", "uploading")
+POLL = 0.05
+
+
+# ---------------------------------------------------------------- helpers
+
+def pct(values, q: float) -> float:
+    return float(np.percentile(np.asarray(values, dtype=float), q)) if len(values) else float("nan")
+
+
+def med(values) -> float:
+    return float(statistics.median(values)) if values else float("nan")
+
+
+def iso(text: str) -> float:
+    return datetime.fromisoformat(text).timestamp()
+
+
+def table(header: list[str], rows: list[list], align: str | None = None) -> str:
+    align = align or "l" + "r" * (len(header) - 1)
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join("---" if a == "l" else "---:" for a in align) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def loadavg() -> str:
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+
+
+def say(*args) -> None:
+    print(*args, file=sys.stderr, flush=True)
+
+
+def make_scan(folder: Path) -> tuple[Path, dict]:
+    """ogre decimated to 70k faces with seeded vertex noise (sigma 0.05% of the diagonal), as OBJ."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(MESHES / "ogre.obj"))
+    nominal_faces = ms.current_mesh().face_number()
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=70000)
+    mesh = ms.current_mesh()
+    vertices, faces = mesh.vertex_matrix().copy(), mesh.face_matrix().copy()
+    diagonal = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
+    vertices += np.random.default_rng(20261213).normal(scale=0.0005 * diagonal, size=vertices.shape)
+    out = pymeshlab.MeshSet()
+    out.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
+    path = folder / "ogre-scan-70k.obj"
+    out.save_current_mesh(str(path), save_vertex_normal=False)
+    return path, {"nominal_faces": nominal_faces, "scan_faces": int(len(faces)), "noise_sigma": 0.0005 * diagonal}
+
+
+class Stack:
+    """redis-server, SeaweedFS, one worker (restartable with another concurrency) and the API."""
+
+    def __init__(self, work: Path, exits: ExitStack):
+        self.work, self.exits = work, exits
+        self.logs = work / "logs"
+        self.logs.mkdir()
+        self.worker: ss.Process | None = None
+        self.workers_started = 0
+
+    def start(self) -> Stack:
+        self.redis = ss.Redis(self.logs)
+        self.exits.callback(self.redis.stop)
+        self.redis.start()
+        self.seaweed = ss.SeaweedFS(self.logs)
+        self.exits.callback(self.seaweed.stop)
+        self.seaweed.start()
+        self.s3 = self.seaweed.client()
+        self.env = ss.service_env(
+            self.redis.url, self.seaweed.endpoint,
+            ABSTAND_SOFT_TIME_LIMIT="300", ABSTAND_HARD_TIME_LIMIT="330", ABSTAND_VISIBILITY_TIMEOUT="3600",
+            ABSTAND_HEARTBEAT_INTERVAL="5", ABSTAND_HEARTBEAT_TIMEOUT="30", ABSTAND_WATCHDOG_INTERVAL="10",
+            ABSTAND_PROGRESS_INTERVAL="0.5", ABSTAND_STORAGE_ATTEMPTS="4", ABSTAND_STORAGE_BACKOFF="1.0",
+            ABSTAND_MAX_UPLOAD_BYTES=str(512 * 1024 * 1024))
+        self.exits.callback(self.stop_worker)
+        api, self.url = ss.api_process(self.env, self.logs)
+        self.exits.callback(api.stop)
+        self.api = api
+        return self
+
+    def put(self, local: Path, name: str) -> str:
+        self.s3.upload_file(str(local), ss.BUCKET, f"svc/{TENANT}/bench/{name}")
+        return f"{TENANT}/bench/{name}"
+
+    def start_worker(self, concurrency: int) -> float:
+        self.stop_worker()
+        self.workers_started += 1
+        started = time.monotonic()
+        self.worker = ss.worker_process(f"worker{self.workers_started}-c{concurrency}", self.env, self.logs,
+                                        concurrency).start()
+        ss.wait_worker_ready(self.worker, timeout=120)
+        return time.monotonic() - started
+
+    def stop_worker(self) -> None:
+        if self.worker is not None:
+            self.worker.stop(30)
+            self.worker = None
+
+    def client(self) -> httpx.Client:
+        return httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {KEY}"}, timeout=60)
+
+
+def submit(client: httpx.Client, reference: str, actual: str, overrides: dict) -> tuple[str, float, float]:
+    """POST a job: (id, time sent, latency)."""
+    sent = time.time()
+    clock = time.perf_counter()
+    response = client.post("/v1/jobs", json={"reference": reference, "actual": actual, "preset": "asymmetric",
+                                             "overrides": overrides})
+    latency = time.perf_counter() - clock
+    if response.status_code != 202:
+        raise RuntimeError(f"submit answered {response.status_code}: {response.text[:500]}")
+    return response.json()["id"], sent, latency
+
+
+def wait_done(client: httpx.Client, job_id: str, timeout: float = 300, interval: float = POLL) -> tuple[dict, float]:
+    """Poll until the job ends: (its status document, time.time() of the first poll that saw it end)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        response = client.get(f"/v1/jobs/{job_id}")
+        if response.status_code == 200 and response.json()["state"] in ss.TERMINAL:
+            seen = time.time()
+            status = response.json()
+            if status["state"] != "succeeded":
+                raise RuntimeError(f"job {job_id} {status['state']}: {status.get('error')}")
+            return status, seen
+        time.sleep(interval)
+    raise TimeoutError(f"job {job_id} not finished within {timeout} s")
+
+
+# ---------------------------------------------------------------- 1. the QA line
+
+def qa_line(stack: Stack, repeats: int, scan: Path, reference: str, actual: str, work: Path) -> dict:
+    from services import presets
+    from services.distance import warm_up
+    from services.pipeline import run_comparison
+
+    say(f"[1] QA line: worker with 1 pool child (ready in {stack.start_worker(1):.1f} s)")
+    warm_up()
+    runs = {name: {"service": [], "inprocess": []} for name in QA_VARIANTS}
+    with stack.client() as client:
+        client.get("/healthz")
+        # The first job of a fresh pool child pays imports (matplotlib for the exports); a QA line's worker
+        # is long-lived, so that job is shown apart and not in the medians.
+        job_id, sent, _ = submit(client, reference, actual, QA_VARIANTS["exports (preset default)"])
+        status, seen = wait_done(client, job_id)
+        cold = {"e2e": seen - sent, "total": status["timings"]["total"]}
+        say(f"    cold first job: {cold['e2e']:.2f} s end to end")
+        for r in range(repeats):
+            for name, overrides in QA_VARIANTS.items():
+                job_id, sent, post = submit(client, reference, actual, overrides)
+                status, seen = wait_done(client, job_id)
+                t = status["timings"]
+                runs[name]["service"].append({
+                    "e2e": seen - sent, "post": post, "timings": t,
+                    "distances": status["summary"]["timings"]["distances"],
+                    "queued": iso(status["started_at"]) - iso(status["created_at"]),
+                    "server": iso(status["finished_at"]) - iso(status["created_at"]),
+                    "artifact_bytes": sum(a.get("size") or 0 for a in status["artifacts"]),
+                    "artifacts": len(status["artifacts"])})
+                preset = presets.resolve("asymmetric", overrides)
+                out = work / f"inprocess-{r}"
+                clock = time.perf_counter()
+                summary = run_comparison(MESHES / "ogre.obj", scan, preset, out)
+                wall = time.perf_counter() - clock
+                shutil.rmtree(out, ignore_errors=True)
+                runs[name]["inprocess"].append({"wall": wall, "timings": summary["timings"]})
+                s = runs[name]["service"][-1]
+                say(f"    round {r + 1} {name}: e2e {s['e2e']:.2f} s, job distances {s['distances']:.3f} s, "
+                    f"in-process {wall:.2f} s (distances {summary['timings']['distances']:.3f} s)")
+    return {"cold": cold, "runs": runs}
+
+
+def qa_tables(qa: dict) -> str:
+    rows, stage_rows = [], []
+    for name, data in qa["runs"].items():
+        svc, inp = data["service"], data["inprocess"]
+        e2e = med([s["e2e"] for s in svc])
+        d_job = med([s["distances"] for s in svc])
+        d_inp = med([i["timings"]["distances"] for i in inp])
+        met = [s["e2e"] <= 1.5 * s["distances"] + 1 for s in svc]
+        rows.append([name, f"{e2e:.2f}", f"{d_job:.3f}", f"{d_inp:.3f}", f"{1.5 * d_job + 1:.2f}",
+                     f"{e2e / d_job:.1f}x", f"{med([i['wall'] for i in inp]):.2f}",
+                     f"{e2e / med([i['wall'] for i in inp]):.2f}x",
+                     ("**yes**" if all(met) else "**no**") + f" ({sum(met)}/{len(met)})"])
+        named = {k: med([s["timings"].get(k, 0.0) for s in svc]) for k in STAGES}
+        total = med([s["timings"]["total"] for s in svc])
+        other = med([s["timings"]["total"] - sum(s["timings"].get(k, 0.0) for k in STAGES) for s in svc])
+        outside = med([s["e2e"] - s["timings"]["total"] for s in svc])
+        queued = med([s["queued"] for s in svc])
+        inp_named = {k: med([i["timings"].get(k, 0.0) for i in inp]) for k in STAGES}
+        for k in STAGES:
+            if named[k] or inp_named[k]:
+                stage_rows.append([name, k, f"{named[k]:.3f}", f"{inp_named[k]:.3f}" if k not in ("fetching", "uploading") else "-",
+                                   f"{100 * named[k] / e2e:.0f}%"])
+        stage_rows.append([name, "other in run_job (npz + summary write, temp dir)", f"{other:.3f}", "-",
+                           f"{100 * other / e2e:.0f}%"])
+        stage_rows.append([name, "outside run_job (POST, queue, start checks, manifest, poll)", f"{outside:.3f}",
+                           "-", f"{100 * outside / e2e:.0f}%"])
+        stage_rows.append([name, "  of which created_at -> started_at", f"{queued:.3f}", "-",
+                           f"{100 * queued / e2e:.0f}%"])
+        stage_rows.append([name, "**end to end** (run_job total)", f"**{e2e:.3f}** ({total:.3f})",
+                           f"{med([i['wall'] for i in inp]):.3f}", "100%"])
+        stage_rows.append([name, "artifacts uploaded", f"{svc[-1]['artifacts']} files, "
+                           f"{svc[-1]['artifact_bytes'] / 1e6:.0f} MB", "-", ""])
+    head = ["variant", "end to end s", "job distances s", "in-process distances s", "goal 1.5d+1 s",
+            "e2e / distances", "in-process run_comparison s", "e2e / in-process", "goal met"]
+    return (table(head, rows) + "\n\nBreakdown (medians, s; the job's `timings`, in-process `summary.timings` beside):\n\n"
+            + table(["variant", "stage", "job s", "in-process s", "share of e2e"], stage_rows, "llrrr")
+            + f"\n\nCold first job (fresh pool child, exports, not in the medians): {qa['cold']['e2e']:.2f} s end to end.")
+
+
+# ---------------------------------------------------------------- 2. throughput
+
+def throughput(stack: Stack, rounds: int, n: int, reference: str, actual: str) -> list[dict]:
+    say(f"[2] throughput: worker with 2 pool children (ready in {stack.start_worker(2):.1f} s)")
+    with stack.client() as client:  # warm both pool children
+        ids = [submit(client, reference, actual, SMALL)[0] for _ in range(2)]
+        for job_id in ids:
+            wait_done(client, job_id)
+    results = []
+    for r in range(rounds):
+        clients = [stack.client() for _ in range(n)]
+        for c in clients:
+            c.get("/healthz")  # connect before the clock starts
+        barrier = threading.Barrier(n)
+        out: list = [None] * n
+
+        def one(i: int) -> None:
+            barrier.wait()
+            try:
+                out[i] = submit(clients[i], reference, actual, SMALL)
+            except Exception as exc:  # noqa: BLE001 - reported below
+                out[i] = exc
+
+        threads = [threading.Thread(target=one, args=(i,)) for i in range(n)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        errors = [o for o in out if isinstance(o, Exception)]
+        if errors:
+            raise RuntimeError(f"{len(errors)} submissions failed, first: {errors[0]}")
+        first_sent = min(o[1] for o in out)
+        statuses = []
+        with stack.client() as client:
+            for job_id, _, _ in out:
+                statuses.append(wait_done(client, job_id, interval=0.25)[0])
+        for c in clients:
+            c.close()
+        last = max(iso(s["finished_at"]) for s in statuses)
+        span = last - first_sent
+        busy = sum(s["timings"]["total"] for s in statuses)
+        results.append({"latencies": [o[2] for o in out], "span": span, "jobs_per_min": n * 60 / span,
+                        "job_total": med([s["timings"]["total"] for s in statuses]),
+                        "queued": [iso(s["started_at"]) - iso(s["created_at"]) for s in statuses],
+                        "busy": busy})
+        say(f"    round {r + 1}: {n} jobs in {span:.1f} s = {n * 60 / span:.0f} jobs/min; submit median "
+            f"{med(results[-1]['latencies']) * 1000:.0f} ms")
+    return results
+
+
+def throughput_table(results: list[dict], n: int) -> str:
+    lat = [x for r in results for x in r["latencies"]]
+    rows = [[f"round {i + 1}", f"{med(r['latencies']) * 1000:.0f}", f"{pct(r['latencies'], 90) * 1000:.0f}",
+             f"{max(r['latencies']) * 1000:.0f}", f"{r['span']:.1f}", f"{r['jobs_per_min']:.0f}",
+             f"{r['job_total']:.2f}", f"{2 * 60 / r['job_total']:.0f}"] for i, r in enumerate(results)]
+    rows.append(["**all rounds**", f"**{med(lat) * 1000:.0f}**", f"**{pct(lat, 90) * 1000:.0f}**",
+                 f"{max(lat) * 1000:.0f}", f"{med([r['span'] for r in results]):.1f}",
+                 f"**{med([r['jobs_per_min'] for r in results]):.0f}**",
+                 f"{med([r['job_total'] for r in results]):.2f}",
+                 f"{med([2 * 60 / r['job_total'] for r in results]):.0f}"])
+    return table(["", "submit median ms", "submit p90 ms", "submit max ms", f"{n} jobs done in s",
+                  "jobs/min", "run_job total per job s", "2 children x 60 / job s"], rows)
+
+
+# ---------------------------------------------------------------- 3. status latency
+
+def status_latency(stack: Stack, rounds: int, jobs: int, reference: str, actual: str,
+                   threads: int = 4, hz: float = 20) -> dict:
+    say(f"[3] status latency: {threads} threads at {hz:.0f} Hz, {jobs} jobs a round")
+    samples: list[tuple[str, float]] = []
+
+    def poll(ids: list[str], stop: threading.Event, start: int, sink: list) -> None:
+        with stack.client() as client:
+            client.get("/healthz")
+            i, period = start, 1 / hz
+            while not stop.is_set():
+                tick = time.perf_counter()
+                response = client.get(f"/v1/jobs/{ids[i % len(ids)]}")
+                latency = time.perf_counter() - tick
+                state = response.json().get("state", "?") if response.status_code == 200 else str(response.status_code)
+                sink.append((state, latency))
+                i += 1
+                time.sleep(max(0.0, period - (time.perf_counter() - tick)))
+
+    # Idle baseline: the same polling of finished jobs, nothing running.
+    def run_polls(ids: list[str], until) -> list:
+        stop, sinks = threading.Event(), [[] for _ in range(threads)]
+        pollers = [threading.Thread(target=poll, args=(ids, stop, k, sinks[k])) for k in range(threads)]
+        for t in pollers:
+            t.start()
+        try:
+            until()
+        finally:
+            stop.set()
+            for t in pollers:
+                t.join()
+        return [x for s in sinks for x in s]
+
+    per_round = []
+    with stack.client() as client:
+        for r in range(rounds):
+            ids = [submit(client, reference, actual, SMALL)[0] for _ in range(jobs)]
+            started = time.monotonic()
+
+            def all_done() -> None:
+                with stack.client() as watcher:
+                    for job_id in ids:
+                        wait_done(watcher, job_id, timeout=max(1.0, 120 - (time.monotonic() - started)), interval=0.25)
+
+            got = run_polls(ids, all_done)
+            samples += got
+            per_round.append(got)
+            say(f"    round {r + 1}: {len(got)} polls in {time.monotonic() - started:.1f} s")
+        idle = run_polls(ids, lambda: time.sleep(3))
+    return {"loaded": samples, "rounds": per_round, "idle": idle, "threads": threads, "hz": hz}
+
+
+def status_table(result: dict) -> str:
+    def row(label: str, values: list[float]) -> list:
+        ms = [v * 1000 for v in values]
+        return [label, len(ms), f"{med(ms):.1f}", f"{pct(ms, 90):.1f}", f"{pct(ms, 99):.1f}", f"{max(ms):.1f}"]
+
+    loaded = result["loaded"]
+    rows = [row("**while jobs run, all**", [v for _, v in loaded])]
+    for label, states in (("  queued/running (Redis)", ("queued", "running")), ("  succeeded (manifest from S3)", ("succeeded",))):
+        values = [v for s, v in loaded if s in states]
+        if values:
+            rows.append(row(label, values))
+    for i, got in enumerate(result["rounds"]):
+        rows.append(row(f"  round {i + 1}", [v for _, v in got]))
+    rows.append(row("idle, finished jobs (baseline)", [v for _, v in result["idle"]]))
+    return table(["GET /v1/jobs/{id}", "polls", "median ms", "p90 ms", "p99 ms", "max ms"], rows)
+
+
+# ---------------------------------------------------------------- main
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=3, help="QA-line rounds (each: both variants, service and in-process)")
+    parser.add_argument("--jobs", type=int, default=20, help="concurrent submissions for the throughput run")
+    parser.add_argument("--rounds", type=int, default=2, help="rounds of the throughput and status runs")
+    parser.add_argument("--status-jobs", type=int, default=12, help="small jobs per status-latency round")
+    parser.add_argument("--json", type=Path, help="also write the raw results here")
+    parser.add_argument("--keep", action="store_true", help="keep the temporary folder (logs, data)")
+    args = parser.parse_args(argv)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, on_term)
+    work = Path(tempfile.mkdtemp(prefix="abstand-bench-service-"))
+    began, load_before = time.monotonic(), loadavg()
+    say(f"load average {load_before}; working in {work}")
+    results: dict = {"load_before": load_before}
+    stack = None
+    try:
+        with ExitStack() as exits:
+            stack = Stack(work, exits).start()
+            say(f"stack up in {time.monotonic() - began:.1f} s: redis {stack.redis.url}, S3 {stack.seaweed.endpoint}, "
+                f"API {stack.url}")
+            scan, scan_info = make_scan(work)
+            say(f"scan: {scan_info['scan_faces']} faces")
+            ref, act = stack.put(MESHES / "ogre.obj", "ogre.obj"), stack.put(scan, "ogre-scan-70k.obj")
+            small_ref = stack.put(MESHES / "fandisk.obj", "fandisk.obj")
+            small_act = stack.put(MESHES / "fandisk-20pct.obj", "fandisk-20pct.obj")
+            results["qa"] = qa_line(stack, args.repeats, scan, ref, act, work)
+            results["throughput"] = throughput(stack, args.rounds, args.jobs, small_ref, small_act)
+            results["status"] = status_latency(stack, args.rounds, args.status_jobs, small_ref, small_act)
+            say("stopping the stack")
+    except BaseException:
+        if stack is not None:
+            for proc in (getattr(stack, name, None) for name in ("api", "worker", "seaweed", "redis")):
+                if proc is not None and proc.log.exists():
+                    say(f"--- {proc.name} log (last lines) ---\n{proc.tail(15)}")
+        raise
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    load_after = loadavg()
+    results["load_after"] = load_after
+    elapsed = time.monotonic() - began
+
+    print(f"\n### 1. QA line: ogre.obj ({scan_info['nominal_faces']:,} faces) vs a {scan_info['scan_faces']:,}-face scan, "
+          f"{QA_COUNT:,} samples, asymmetric, 1 worker x 1 child; medians of {args.repeats}\n")
+    print(qa_tables(results["qa"]))
+    print(f"\n### 2. {args.jobs} concurrent submissions (fandisk vs fandisk-20pct, 20,000 samples, no exports), "
+          f"1 worker x 2 children; {args.rounds} rounds\n")
+    print(throughput_table(results["throughput"], args.jobs))
+    st = results["status"]
+    print(f"\n### 3. Status latency: {st['threads']} threads x {st['hz']:.0f} Hz while {args.status_jobs} small jobs "
+          f"run on 2 children; {args.rounds} rounds pooled\n")
+    print(status_table(st))
+    print(f"\nload average (1/5/15 min) before {load_before}, after {load_after}; whole run {elapsed:.0f} s")
+    if args.json:
+        raw = json.loads(json.dumps(results, default=str))
+        args.json.write_text(json.dumps(raw, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
