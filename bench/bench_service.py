@@ -49,9 +49,9 @@ for path in (REPO, REPO / "tests" / "service"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
-import httpx  # noqa: E402
-import numpy as np  # noqa: E402
-import service_stack as ss  # noqa: E402
+import httpx
+import numpy as np
+import service_stack as ss
 
 MESHES = Path(os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared" / "data" / "meshes"))
 TENANT, KEY = "tenant-a", "key-a"
@@ -111,7 +111,7 @@ def make_scan(folder: Path) -> tuple[Path, dict]:
     out.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
     path = folder / "ogre-scan-70k.obj"
     out.save_current_mesh(str(path), save_vertex_normal=False)
-    return path, {"nominal_faces": nominal_faces, "scan_faces": int(len(faces)), "noise_sigma": 0.0005 * diagonal}
+    return path, {"nominal_faces": nominal_faces, "scan_faces": len(faces), "noise_sigma": 0.0005 * diagonal}
 
 
 class Stack:
@@ -266,13 +266,15 @@ def qa_tables(qa: dict) -> str:
                            f"{100 * queued / e2e:.0f}%"])
         stage_rows.append([name, "**end to end** (run_job total)", f"**{e2e:.3f}** ({total:.3f})",
                            f"{med([i['wall'] for i in inp]):.3f}", "100%"])
-        stage_rows.append([name, "artifacts uploaded", f"{svc[-1]['artifacts']} files, "
-                           f"{svc[-1]['artifact_bytes'] / 1e6:.0f} MB", "-", ""])
+        uploaded = f"{svc[-1]['artifacts']} files, {svc[-1]['artifact_bytes'] / 1e6:.0f} MB"
+        stage_rows.append([name, "artifacts uploaded", uploaded, "-", ""])
+    posts = [s["post"] for data in qa["runs"].values() for s in data["service"]]
     head = ["variant", "end to end s", "job distances s", "in-process distances s", "goal 1.5d+1 s",
             "e2e / distances", "in-process run_comparison s", "e2e / in-process", "goal met"]
     return (table(head, rows) + "\n\nBreakdown (medians, s; the job's `timings`, in-process `summary.timings` beside):\n\n"
             + table(["variant", "stage", "job s", "in-process s", "share of e2e"], stage_rows, "llrrr")
-            + f"\n\nCold first job (fresh pool child, exports, not in the medians): {qa['cold']['e2e']:.2f} s end to end.")
+            + f"\n\nCold first job (fresh pool child, exports, not in the medians): {qa['cold']['e2e']:.2f} s end to end. "
+            f"A lone POST /v1/jobs (idle worker): median {1000 * med(posts):.0f} ms.")
 
 
 # ---------------------------------------------------------------- 2. throughput
@@ -291,7 +293,7 @@ def throughput(stack: Stack, rounds: int, n: int, reference: str, actual: str) -
         barrier = threading.Barrier(n)
         out: list = [None] * n
 
-        def one(i: int) -> None:
+        def one(i: int, barrier=barrier, out=out, clients=clients) -> None:
             barrier.wait()
             try:
                 out[i] = submit(clients[i], reference, actual, SMALL)
@@ -379,7 +381,7 @@ def status_latency(stack: Stack, rounds: int, jobs: int, reference: str, actual:
             ids = [submit(client, reference, actual, SMALL)[0] for _ in range(jobs)]
             started = time.monotonic()
 
-            def all_done() -> None:
+            def all_done(ids=ids, started=started) -> None:
                 with stack.client() as watcher:
                     for job_id in ids:
                         wait_done(watcher, job_id, timeout=max(1.0, 120 - (time.monotonic() - started)), interval=0.25)
@@ -413,10 +415,10 @@ def status_table(result: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=3, help="QA-line rounds (each: both variants, service and in-process)")
+    parser.add_argument("--repeats", type=int, default=5, help="QA-line rounds (each: both variants, service and in-process)")
     parser.add_argument("--jobs", type=int, default=20, help="concurrent submissions for the throughput run")
-    parser.add_argument("--rounds", type=int, default=2, help="rounds of the throughput and status runs")
-    parser.add_argument("--status-jobs", type=int, default=12, help="small jobs per status-latency round")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of the throughput and status runs")
+    parser.add_argument("--status-jobs", type=int, default=16, help="small jobs per status-latency round")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
     parser.add_argument("--keep", action="store_true", help="keep the temporary folder (logs, data)")
     args = parser.parse_args(argv)
