@@ -16,7 +16,8 @@ from scipy.spatial import cKDTree
 from .bvh import build_bvh, query_chunk
 from .errors import AbstandInputError
 from .morton import morton_order
-from .pseudonormals import merged_ids, pseudonormals
+from .load import first_occurrences
+from .pseudonormals import pseudonormals
 
 CHUNK = 1 << 17  # queries per compiled call: bounds the temporaries, and progress is reported between chunks
 _BLOCK = 256  # consecutive (Morton-ordered) queries that share a warm start, per parallel task
@@ -143,7 +144,7 @@ def surface_distances(
     out = DistanceResult(np.empty(n), np.empty((n, 3)), np.empty(n, np.int64))
     bvh = build_bvh(v, f)
     if signed:
-        fn, en, vn = pseudonormals(bvh.tri, merged_ids(v)[f[bvh.order]])
+        fn, en, vn = pseudonormals(bvh.tri, first_occurrences(v + 0.0)[1][f[bvh.order]])  # seams merged; -0.0 == 0.0
     else:
         fn, en, vn = np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3))
     sign_mode = 0 if not signed else 1 if normals is None else 2

@@ -20,7 +20,7 @@ def _rgba8(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
 def vertex_rgba(picture: Picture, part: Part) -> np.ndarray:
     """(V, 4) uint8 per-vertex colour of a part: the step of the vertex's own distance (PLY)."""
     step = picture.scale.step(part.vertex_distance) if part.coloured else np.full(len(part.vertices), -1)
-    rgb = np.where(step[:, None] >= 0, picture.scale.colors[np.maximum(step, 0)], picture.single)
+    rgb = picture.step_rgb(step)
     alpha = np.ones(len(part.vertices))
     if not part.coloured and len(part.face_alpha):
         alpha[:] = part.face_alpha[0]
@@ -116,8 +116,7 @@ def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png:
     glb = _Glb()
     nodes = {}
     for part in picture.parts:
-        rgb = np.where(part.face_step[:, None] >= 0, picture.scale.colors[np.maximum(part.face_step, 0)],
-                       picture.single)
+        rgb = picture.step_rgb(part.face_step)
         if part.faces is None:
             rgba = vertex_rgba(picture, part)
             material = glb.material(part.role, blend=bool((rgba[:, 3] < 255).any()))

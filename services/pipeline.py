@@ -107,7 +107,7 @@ def run_comparison(
     warm_up()
     timings["compile"] = time.perf_counter() - compile_started
     stage("distances")
-    lower, upper = _bounds(preset, scale)
+    lower, upper = preset.distance.absolute_bounds(scale["diagonal"])
     results: dict[str, DirectionResult] = {}
     for i, name in enumerate(names):
         source, target = plan[name]
@@ -159,15 +159,6 @@ def _scale(surfaces: dict[str, Surface], preset: Preset) -> dict:
     else:
         points, of = surfaces["reference"].vertices, "reference"
     return {"diagonal": float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))), "of": of}
-
-
-def _bounds(preset: Preset, scale: dict) -> tuple[float | None, float | None]:
-    factor = scale["diagonal"] if preset.distance.bounds_unit == "diagonal" else 1.0
-    d = preset.distance
-    return (
-        None if d.lower_bound is None else d.lower_bound * factor,
-        None if d.upper_bound is None else d.upper_bound * factor,
-    )
 
 
 def _measure(

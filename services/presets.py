@@ -60,6 +60,14 @@ class Distance(_Section):
         "absolute", description="Bounds in the input's units, or as a fraction of the reference's bbox diagonal."
     )
 
+    def absolute_bounds(self, diagonal: float) -> tuple[float | None, float | None]:
+        """(lower, upper) bound in the input's units; ``diagonal`` is the comparison's scale (``summary.scale``)."""
+        factor = diagonal if self.bounds_unit == "diagonal" else 1.0
+        return (
+            None if self.lower_bound is None else self.lower_bound * factor,
+            None if self.upper_bound is None else self.upper_bound * factor,
+        )
+
     @model_validator(mode="after")
     def _consistent(self) -> Distance:
         if self.metric != "euclidean" and self.mode != "samples":

@@ -13,17 +13,6 @@ import numpy as np
 from numba import njit
 
 
-def merged_ids(vertices: np.ndarray) -> np.ndarray:
-    """(V,) int64: one id per distinct position, so that UV or normal seams do not split a vertex."""
-    order = np.lexsort(vertices.T)
-    sv = vertices[order]
-    new = np.ones(len(sv), bool)
-    new[1:] = (sv[1:] != sv[:-1]).any(axis=1)
-    ids = np.empty(len(sv), np.int64)
-    ids[order] = np.cumsum(new) - 1
-    return ids
-
-
 def pseudonormals(tri: np.ndarray, corner_ids: np.ndarray):
     """Pseudonormals of the triangles ``tri`` ((F, 9 or more) float64: corners a, b, c first) whose corners have the
     (merged) vertex ids ``corner_ids`` (F, 3).

@@ -75,7 +75,7 @@ def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image
         if part.faces is None or not len(part.faces):
             continue
         step = part.face_step
-        rgb = np.where(step[:, None] >= 0, picture.scale.colors[np.maximum(step, 0)], picture.single)
+        rgb = picture.step_rgb(step)
         triangles.append(part.vertices[part.faces])
         colours.append(np.column_stack([rgb, part.face_alpha]))
     if len(picture.glyphs.start):
@@ -97,7 +97,7 @@ def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image
     # a point cloud's points are drawn as dots (a "triangle" of three equal corners), sorted with the faces
     for part in clouds:
         step = picture.scale.step(part.vertex_distance)
-        dots = np.where(step[:, None] >= 0, picture.scale.colors[np.maximum(step, 0)], picture.single)
+        dots = picture.step_rgb(step)
         tri = np.concatenate([tri, np.repeat(_view(part.vertices)[:, None], 3, axis=1)])
         rgb = np.concatenate([rgb, dots])
         rgba = np.concatenate([rgba, np.ones((len(dots), 4))])

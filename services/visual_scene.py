@@ -85,6 +85,10 @@ class Picture:
         points = np.vstack([p.vertices for p in self.parts])
         return np.array([points.min(axis=0), points.max(axis=0)])
 
+    def step_rgb(self, step: np.ndarray) -> np.ndarray:
+        """(N, 3) sRGB of colour steps (N,); a step of -1 gets the single colour."""
+        return np.where(step[:, None] >= 0, self.scale.colors[np.maximum(step, 0)], self.single)
+
 
 def vertex_distances(surface: Surface, other: Surface, preset: Preset, upper: float | None) -> np.ndarray:
     """(V,) distance of each vertex of ``surface`` to ``other`` as the preset measures, NaN where none."""
@@ -105,23 +109,11 @@ def _vertex_normals(surface: Surface) -> np.ndarray:
     return vertex_normals(surface.vertices, surface.faces)
 
 
-def bounds_absolute(preset: Preset, reference: Surface, actual: Surface) -> tuple[float | None, float | None]:
-    """distance.lower/upper_bound in scene units (the pipeline's scale: reference diagonal, or both inputs')."""
-    d = preset.distance
-    factor = 1.0
-    if d.bounds_unit == "diagonal":
-        both = preset.scenario == "symmetric"
-        points = np.vstack([reference.vertices, actual.vertices]) if both else reference.vertices
-        factor = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-    return (None if d.lower_bound is None else d.lower_bound * factor,
-            None if d.upper_bound is None else d.upper_bound * factor)
-
-
 def plan_picture(summary: dict, preset: Preset, reference: Surface, actual: Surface,
                  results: dict[str, DirectionResult], *, face_budget: int | None = None) -> Picture:
     """Decide colours, opacities, groups and glyphs for every export."""
     surfaces = {"reference": reference, "actual": actual}
-    lower, upper = bounds_absolute(preset, reference, actual)
+    lower, upper = preset.distance.absolute_bounds(summary["scale"]["diagonal"])
     coloured_roles = ["actual"] + (["reference"] if preset.scenario == "symmetric" else [])
     coloured_roles = [r for r in coloured_roles if ROLE_DIRECTION[r] in results]
     distances = {}
