@@ -256,19 +256,15 @@ def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, u
                 dr = math.inf
         # Push the farther child first so that the nearer one is searched first and tightens the bound.
         if dl <= dr:
-            if dr <= best:
-                stack_n[sp], stack_d[sp] = rgt, dr
-                sp += 1
-            if dl <= best:
-                stack_n[sp], stack_d[sp] = left, dl
-                sp += 1
+            near, d_near, far, d_far = left, dl, rgt, dr
         else:
-            if dl <= best:
-                stack_n[sp], stack_d[sp] = left, dl
-                sp += 1
-            if dr <= best:
-                stack_n[sp], stack_d[sp] = rgt, dr
-                sp += 1
+            near, d_near, far, d_far = rgt, dr, left, dl
+        if d_far <= best:
+            stack_n[sp], stack_d[sp] = far, d_far
+            sp += 1
+        if d_near <= best:
+            stack_n[sp], stack_d[sp] = near, d_near
+            sp += 1
     return best, bt, bf, cx, cy, cz
 
 

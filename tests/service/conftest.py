@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import httpx
 import pytest
 from service_stack import (
     BUCKET,
@@ -18,6 +17,7 @@ from service_stack import (
     SeaweedFS,
     api_process,
     service_env,
+    tenant_client,
     wait_worker_ready,
     worker_process,
 )
@@ -90,5 +90,5 @@ def api_url(env, stack_dir, worker):
 
 @pytest.fixture()
 def client(api_url):
-    with httpx.Client(base_url=api_url, headers={"Authorization": "Bearer key-a"}, timeout=30) as c:
+    with tenant_client(api_url) as c:
         yield c

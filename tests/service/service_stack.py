@@ -249,6 +249,11 @@ def api_process(env: dict, log_dir: Path, name: str = "api") -> tuple[Process, s
     return proc, url
 
 
+def tenant_client(base_url: str, key: str = "key-a") -> httpx.Client:
+    """An HTTP client of the API at ``base_url`` that authenticates as the tenant of ``key``."""
+    return httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {key}"}, timeout=30)
+
+
 def wait_job(client: httpx.Client, job_id: str, timeout: float = 90, until=TERMINAL, interval=0.05) -> list[dict]:
     """Poll a job until its state is in ``until``; return every snapshot seen (the last one last)."""
     snapshots, deadline = [], time.monotonic() + timeout

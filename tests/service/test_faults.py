@@ -16,7 +16,8 @@ import time
 import httpx
 import pytest
 import redis as redis_py
-from service_stack import BUCKET, api_process, service_env, wait_for, wait_job, wait_worker_ready, worker_process
+from service_stack import (BUCKET, api_process, service_env, tenant_client, wait_for, wait_job, wait_worker_ready,
+                           worker_process)
 
 LONG = {"sampling": {"count": 1_000_000}, "export": {"formats": []}}
 QUEUE = "abstand-faults"
@@ -36,7 +37,7 @@ def fault_api(fault_env, stack_dir, stored_meshes):
 
 @pytest.fixture()
 def fclient(fault_api):
-    with httpx.Client(base_url=fault_api, headers={"Authorization": "Bearer key-a"}, timeout=30) as c:
+    with tenant_client(fault_api) as c:
         yield c
 
 
