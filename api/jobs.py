@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, ValidationError
 from starlette.datastructures import UploadFile
 
-from services import jobs, presets
+from services import callbacks, jobs, presets
 from services.errors import AbstandInputError, PresetError
 from services.storage import ObjectNotFound, StorageError, content_type
 from worker import metrics, webhooks
@@ -159,6 +159,12 @@ def _submit(request: Request, tenant: str, spec: jobs.JobSpec, files: dict, idem
         raise Problem("invalid-job", "callback_url: this service has no webhook secret configured "
                       "(ABSTAND_WEBHOOK_SECRET), so it cannot sign callbacks", errors=[
                           {"loc": "callback_url", "msg": "webhooks are not configured"}])
+    if spec.callback_url:  # before anything is stored or queued: a refused URL leaves no trace
+        try:
+            callbacks.check_callback_url(spec.callback_url, settings.callback_denied_networks,
+                                         settings.callback_allowed_networks)
+        except AbstandInputError as exc:
+            raise Problem("invalid-job", str(exc), errors=[{"loc": "callback_url", "msg": str(exc)}]) from None
     if not files:
         for side in ("reference", "actual"):
             try:

@@ -99,9 +99,14 @@ def child(args) -> None:
     v, f, q, n = np.load(args.v), np.load(args.f), np.load(args.q), np.load(args.n)
     run = _engine(args.child, v, f, q, n)
     _engine(args.child, v, f, q[:1000], n[:1000])()  # warm-up (imports, numba cache load) on a few points, not timed
+    forget = lambda: None  # noqa: E731
+    if args.child.startswith("abstand"):
+        from services.distance import forget_indexes as forget  # every timed call builds its tree, as peers do
+    forget()
     base = _rss_mb()  # inputs loaded, libraries imported: the delta is the call's own working memory
     times, cpu, out = [], [], None
     for _ in range(args.repeats):
+        forget()
         t0, c0 = time.perf_counter(), _cpu_s()
         out = run()
         times.append(time.perf_counter() - t0)

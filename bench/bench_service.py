@@ -6,12 +6,18 @@ server it started is stopped at the end, also on Ctrl-C, SIGTERM or an error.
 
 1. **QA line**: ``ogre.obj`` (124,008 faces, the nominal) against a ~70k-face scan made from it (pymeshlab
    quadric edge collapse to 70,000 faces, then seeded Gaussian vertex noise of sigma 0.05% of the
-   diagonal), preset ``asymmetric`` with ``sampling.count = 1,000,000``, with its default exports and with
-   ``export.formats = []`` (numbers only), on one worker process with one pool child. End to end is the
-   client's clock from sending ``POST /v1/jobs`` to the first ``GET /v1/jobs/{id}`` (polled every 50 ms)
-   that says ``succeeded``. Compared against the bare distance time of the same comparison: the job's
-   own ``summary.timings.distances``, and that of ``services.pipeline.run_comparison`` run in this process
-   on local files. Goal: end to end <= 1.5 x distances + 1 s.
+   diagonal; a new seed, so a new scan file, for every job), preset ``asymmetric`` with
+   ``sampling.count = 1,000,000``, with its default exports, with ``export.formats = []`` (numbers
+   only: summary and the 85 MB of per-sample arrays) and with ``export.samples = false`` too (summary
+   only: what a line that keeps the verdict and statistics stores), on one worker process with one pool
+   child. As on a real line only the nominal repeats, so the
+   worker's cache of loaded surfaces (and the engine's tree cache) hold it: the line's steady state. The
+   cold case is the first job of a new nominal (``ogre.obj`` with one vertex moved by 1e-7: new bytes,
+   new geometry). End to end is the client's clock from sending ``POST /v1/jobs`` to the first
+   ``GET /v1/jobs/{id}`` (polled every 50 ms) that says ``succeeded``. Compared against the bare distance
+   time of the same comparison: the job's own ``summary.timings.distances``, and that of
+   ``services.pipeline.run_comparison`` run in this process on the same local files. Goal: end to end
+   <= 1.5 x distances + 1 s.
 2. **Throughput**: N small jobs (fandisk.obj vs fandisk-20pct.obj, 20,000 samples, no exports) submitted at
    once from N threads to one worker with two pool children: submission latency (POST to 202) and jobs
    per minute (first POST to the last job's ``finished_at``).
@@ -56,9 +62,14 @@ import service_stack as ss
 MESHES = Path(os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared" / "data" / "meshes"))
 TENANT, KEY = "tenant-a", "key-a"
 QA_COUNT = 1_000_000
-QA_VARIANTS = {
-    "exports (preset default)": {"sampling": {"count": QA_COUNT}},
-    "numbers only": {"sampling": {"count": QA_COUNT}, "export": {"formats": []}},
+NUMBERS_ONLY = {"sampling": {"count": QA_COUNT}, "export": {"formats": []}}
+SUMMARY_ONLY = {"sampling": {"count": QA_COUNT}, "export": {"formats": [], "samples": False}}
+QA_VARIANTS = {  # name: (overrides, a nominal never seen before?)
+    "exports (preset default)": ({"sampling": {"count": QA_COUNT}}, False),
+    "numbers only": (NUMBERS_ONLY, False),
+    "numbers only, new nominal (cold)": (NUMBERS_ONLY, True),
+    "summary only": (SUMMARY_ONLY, False),
+    "summary only, new nominal (cold)": (SUMMARY_ONLY, True),
 }
 SMALL = {"sampling": {"count": 20000}, "export": {"formats": []}}
 STAGES = ("fetching", "loading", "sampling", "compile", "distances", "statistics", "exporting", "uploading")
@@ -95,8 +106,8 @@ def say(*args) -> None:
     print(*args, file=sys.stderr, flush=True)
 
 
-def make_scan(folder: Path) -> tuple[Path, dict]:
-    """ogre decimated to 70k faces with seeded vertex noise (sigma 0.05% of the diagonal), as OBJ."""
+def decimated_nominal() -> tuple[np.ndarray, np.ndarray, dict]:
+    """ogre.obj decimated to 70k faces (pymeshlab quadric edge collapse): the scan before its noise."""
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -106,12 +117,33 @@ def make_scan(folder: Path) -> tuple[Path, dict]:
     mesh = ms.current_mesh()
     vertices, faces = mesh.vertex_matrix().copy(), mesh.face_matrix().copy()
     diagonal = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
-    vertices += np.random.default_rng(20261213).normal(scale=0.0005 * diagonal, size=vertices.shape)
+    return vertices, faces, {"nominal_faces": nominal_faces, "scan_faces": len(faces), "noise_sigma": 0.0005 * diagonal}
+
+
+def make_scan(folder: Path, base: tuple, seed: int) -> Path:
+    """A fresh scan: the decimated nominal with seeded vertex noise (sigma 0.05% of the diagonal), as OBJ."""
+    import pymeshlab
+
+    vertices, faces, info = base
+    noisy = vertices + np.random.default_rng(seed).normal(scale=info["noise_sigma"], size=vertices.shape)
     out = pymeshlab.MeshSet()
-    out.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
-    path = folder / "ogre-scan-70k.obj"
+    out.add_mesh(pymeshlab.Mesh(vertex_matrix=noisy, face_matrix=faces))
+    path = folder / f"ogre-scan-70k-{seed}.obj"
     out.save_current_mesh(str(path), save_vertex_normal=False)
-    return path, {"nominal_faces": nominal_faces, "scan_faces": len(faces), "noise_sigma": 0.0005 * diagonal}
+    return path
+
+
+def new_nominal(folder: Path, k: int) -> Path:
+    """ogre.obj with its first vertex moved by (k + 1) x 1e-7 in z: new bytes and geometry, same size and form,
+    so that neither the surface cache nor the distance engine's tree cache has seen it."""
+    text = (MESHES / "ogre.obj").read_bytes()
+    start = text.index(b"\nv ") + 1
+    end = text.index(b"\n", start)
+    *head, z = text[start:end].split()
+    line = b" ".join(head) + b" " + f"{float(z) + (k + 1) * 1e-7:.7f}".encode()
+    path = folder / f"ogre-new-{k}.obj"
+    path.write_bytes(text[:start] + line + text[end:])
+    return path
 
 
 class Stack:
@@ -195,24 +227,39 @@ def wait_done(client: httpx.Client, job_id: str, timeout: float = 300, interval:
 
 # ---------------------------------------------------------------- 1. the QA line
 
-def qa_line(stack: Stack, repeats: int, scan: Path, reference: str, actual: str, work: Path) -> dict:
+def qa_line(stack: Stack, repeats: int, base: tuple, work: Path) -> dict:
     from services import presets
     from services.distance import warm_up
     from services.pipeline import run_comparison
 
     say(f"[1] QA line: worker with 1 pool child (ready in {stack.start_worker(1):.1f} s)")
     warm_up()
+    nominal = stack.put(MESHES / "ogre.obj", "ogre.obj")
+    scans = iter(range(20261213, 20261213 + 10000))  # a new noise seed for every job: only the nominal repeats
+    nominals = iter(range(10000))  # every cold job, and its in-process twin, gets a nominal never seen before
+
+    def fresh_scan() -> tuple[Path, str]:
+        path = make_scan(work, base, next(scans))
+        return path, stack.put(path, path.name)
+
     runs = {name: {"service": [], "inprocess": []} for name in QA_VARIANTS}
     with stack.client() as client:
         client.get("/healthz")
-        # The first job of a fresh pool child pays imports (matplotlib for the exports); a QA line's worker
-        # is long-lived, so that job is shown apart and not in the medians.
-        job_id, sent, _ = submit(client, reference, actual, QA_VARIANTS["exports (preset default)"])
+        # The first job of a fresh pool child pays imports (matplotlib for the exports) and loads the
+        # nominal; a QA line's worker is long-lived, so that job is shown apart and not in the medians.
+        scan, actual = fresh_scan()
+        job_id, sent, _ = submit(client, nominal, actual, QA_VARIANTS["exports (preset default)"][0])
         status, seen = wait_done(client, job_id)
         cold = {"e2e": seen - sent, "total": status["timings"]["total"]}
-        say(f"    cold first job: {cold['e2e']:.2f} s end to end")
+        say(f"    first job of a fresh pool child: {cold['e2e']:.2f} s end to end")
+        exports = presets.resolve("asymmetric", QA_VARIANTS["exports (preset default)"][0])
+        run_comparison(MESHES / "ogre.obj", scan, exports, work / "first")  # the same for the in-process twin
+        scan.unlink()
         for r in range(repeats):
-            for name, overrides in QA_VARIANTS.items():
+            for name, (overrides, new) in QA_VARIANTS.items():
+                scan, actual = fresh_scan()
+                local = new_nominal(work, next(nominals)) if new else MESHES / "ogre.obj"
+                reference = stack.put(local, local.name) if new else nominal
                 job_id, sent, post = submit(client, reference, actual, overrides)
                 status, seen = wait_done(client, job_id)
                 t = status["timings"]
@@ -224,15 +271,18 @@ def qa_line(stack: Stack, repeats: int, scan: Path, reference: str, actual: str,
                     "artifact_bytes": sum(a.get("size") or 0 for a in status["artifacts"]),
                     "artifacts": len(status["artifacts"])})
                 preset = presets.resolve("asymmetric", overrides)
+                if new:  # the in-process twin gets a nominal of its own that nothing has seen either
+                    local = new_nominal(work, next(nominals))
                 out = work / f"inprocess-{r}"
                 clock = time.perf_counter()
-                summary = run_comparison(MESHES / "ogre.obj", scan, preset, out)
+                summary = run_comparison(local, scan, preset, out)
                 wall = time.perf_counter() - clock
                 shutil.rmtree(out, ignore_errors=True)
+                scan.unlink()
                 runs[name]["inprocess"].append({"wall": wall, "timings": summary["timings"]})
                 s = runs[name]["service"][-1]
-                say(f"    round {r + 1} {name}: e2e {s['e2e']:.2f} s, job distances {s['distances']:.3f} s, "
-                    f"in-process {wall:.2f} s (distances {summary['timings']['distances']:.3f} s)")
+                say(f"    round {r + 1} {name}: e2e {s['e2e']:.2f} s (goal {1.5 * s['distances'] + 1:.2f}), loading "
+                    f"{t['loading']:.3f} s, job distances {s['distances']:.3f} s, in-process {wall:.2f} s")
     return {"cold": cold, "runs": runs}
 
 
@@ -273,7 +323,7 @@ def qa_tables(qa: dict) -> str:
             "e2e / distances", "in-process run_comparison s", "e2e / in-process", "goal met"]
     return (table(head, rows) + "\n\nBreakdown (medians, s; the job's `timings`, in-process `summary.timings` beside):\n\n"
             + table(["variant", "stage", "job s", "in-process s", "share of e2e"], stage_rows, "llrrr")
-            + f"\n\nCold first job (fresh pool child, exports, not in the medians): {qa['cold']['e2e']:.2f} s end to end. "
+            + f"\n\nFirst job of a fresh pool child (exports, not in the medians): {qa['cold']['e2e']:.2f} s end to end. "
             f"A lone POST /v1/jobs (idle worker): median {1000 * med(posts):.0f} ms.")
 
 
@@ -437,12 +487,12 @@ def main(argv=None) -> int:
             stack = Stack(work, exits).start()
             say(f"stack up in {time.monotonic() - began:.1f} s: redis {stack.redis.url}, S3 {stack.seaweed.endpoint}, "
                 f"API {stack.url}")
-            scan, scan_info = make_scan(work)
+            base = decimated_nominal()
+            scan_info = base[2]
             say(f"scan: {scan_info['scan_faces']} faces")
-            ref, act = stack.put(MESHES / "ogre.obj", "ogre.obj"), stack.put(scan, "ogre-scan-70k.obj")
             small_ref = stack.put(MESHES / "fandisk.obj", "fandisk.obj")
             small_act = stack.put(MESHES / "fandisk-20pct.obj", "fandisk-20pct.obj")
-            results["qa"] = qa_line(stack, args.repeats, scan, ref, act, work)
+            results["qa"] = qa_line(stack, args.repeats, base, work)
             results["throughput"] = throughput(stack, args.rounds, args.jobs, small_ref, small_act)
             results["status"] = status_latency(stack, args.rounds, args.status_jobs, small_ref, small_act)
             say("stopping the stack")

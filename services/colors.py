@@ -194,19 +194,25 @@ def build_scale(
 ) -> ColorScale:
     """The stepped scale for the distances ``values`` that will be shown.
 
-    ``range_``: "auto" (the data, from 0 when unsigned), "symmetric" (about zero) or a fixed (low, high).
-    Automatic ranges are widened to round ticks, so the legend always covers the data; a fixed range that
-    doesn't is recorded in ``below`` / ``above``. The tolerance map needs ``band`` = (lower, upper).
+    ``range_``: "auto" (the data, from 0 when unsigned), "symmetric" (about zero), "robust" (the 1st to the
+    99th percentile, from 0 when unsigned: a few outliers no longer squeeze every other value into one or
+    two steps) or a fixed (low, high). Automatic ranges are widened to round ticks, so "auto" and
+    "symmetric" always cover the data; values beyond a robust or fixed range are counted in ``below`` /
+    ``above`` (the legend says so). The tolerance map needs ``band`` = (lower, upper).
     """
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
     data_low, data_high = (float(values.min()), float(values.max())) if len(values) else (0.0, 1.0)
+    if range_ == "robust" and len(values):
+        data_low, data_high = (float(q) for q in np.percentile(values, [1, 99]))
+        if data_high <= data_low:  # nearly all values equal: the whole data instead
+            data_low, data_high = float(values.min()), float(values.max())
     _, entry = colormap(name)
     if entry.kind == "tolerance":
         if band is None:
             raise PresetError("color.map: 'tolerance' colours by the tolerance band; set tolerance.lower/upper")
         data_low, data_high = min(data_low, band[0]), max(data_high, band[1])
-    if not signed and range_ == "auto":
+    if not signed and range_ in ("auto", "robust"):
         data_low = min(0.0, data_low)
     if isinstance(range_, str):
         if range_ == "symmetric":

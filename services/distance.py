@@ -6,7 +6,9 @@ paper. trimesh's ``signed_distance`` uses the opposite (positive inside).
 
 from __future__ import annotations
 
+import hashlib
 import math
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -16,11 +18,12 @@ from scipy.spatial import cKDTree
 from .bvh import build_bvh, query_chunk
 from .errors import AbstandInputError
 from .morton import morton_order
-from .load import first_occurrences
 from .pseudonormals import pseudonormals
+from .repair import first_occurrences
 
 CHUNK = 1 << 17  # queries per compiled call: bounds the temporaries, and progress is reported between chunks
-_BLOCK = 256  # consecutive (Morton-ordered) queries that share a warm start, per parallel task
+BLOCK = 256  # consecutive (Morton-ordered) queries that share a warm start, per parallel task
+_KEPT_BYTES = 512 * 2**20  # indexes (trees, pseudonormals) kept per process beyond the newest one
 _METRICS = {"euclidean": 2.0, "maximum": math.inf, "sum": 1.0}
 
 
@@ -82,6 +85,65 @@ def _empty(n: int) -> DistanceResult:
     return DistanceResult(np.full(n, np.nan), np.full((n, 3), np.nan), np.full(n, -1, np.int64))
 
 
+def processing_order(queries: np.ndarray) -> np.ndarray:
+    """(N,) int64 permutation in which the engine measures ``queries`` (a Z-order curve).
+
+    Measuring ``queries[order[a:b]]`` with ``ordered=True``, for ``a`` a multiple of ``BLOCK``, gives bit
+    for bit the rows that one call over all queries gives for them: a job can be split into such parts.
+    """
+    return morton_order(_points("queries", queries))
+
+
+_trees: OrderedDict = OrderedDict()
+
+
+def _kept(key: bytes, build: Callable[[object], object]):
+    """``build(previous)`` for ``key``, kept in a small LRU: the same target is often queried again (the
+    parts of a split job, vertex colours after the samples, a QA line's nominal job after job).
+
+    The newest index is always kept; older ones only while all together stay under ``_KEPT_BYTES``.
+    """
+    value = build(_trees.pop(key, None))
+    _trees[key] = value
+    while len(_trees) > 1 and sum(_nbytes(v) for v in _trees.values()) > _KEPT_BYTES:
+        _trees.popitem(last=False)
+    return value
+
+
+def forget_indexes() -> None:
+    """Drop the kept trees (a benchmark that times the index build with the queries calls this first)."""
+    _trees.clear()
+
+
+def _nbytes(value) -> int:
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if isinstance(value, (tuple, list)):
+        return sum(_nbytes(v) for v in value)
+    if isinstance(value, cKDTree):
+        return value.data.nbytes * 2  # the points and the tree's own copy and nodes, roughly
+    return sum(_nbytes(v) for v in vars(value).values()) if hasattr(value, "__dict__") else 0
+
+
+def _key(kind: bytes, *arrays: np.ndarray) -> bytes:
+    digest = hashlib.blake2b(kind, digest_size=16)
+    for a in arrays:
+        digest.update(np.ascontiguousarray(a).tobytes())
+    return digest.digest()
+
+
+def _tree(v: np.ndarray, f: np.ndarray, signed: bool):
+    """The BVH over ``v[f]`` and, when ``signed``, its pseudonormals."""
+
+    def build(previous):
+        bvh, normals = previous or (build_bvh(v, f), None)
+        if signed and normals is None:  # seams merged; -0.0 == 0.0
+            normals = pseudonormals(bvh.tri, first_occurrences(v + 0.0)[1][f[bvh.order]])
+        return bvh, normals
+
+    return _kept(_key(b"bvh", v, f), build)
+
+
 def _sign(towards_query: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return np.where(np.einsum("ij,ij->i", towards_query, normal) < 0.0, -1.0, 1.0)
 
@@ -97,6 +159,7 @@ def surface_distances(
     max_distance: float | None = None,
     progress: Callable[[float], None] | None = None,
     chunk_size: int = CHUNK,
+    ordered: bool = False,
 ) -> DistanceResult:
     """Exact float64 distance from each query point to the closest point of a triangle mesh.
 
@@ -120,6 +183,9 @@ def surface_distances(
     progress : callable(fraction), called after each chunk, last with 1.0
     chunk_size : int, queries per compiled call (memory bound), rounded up to a multiple of 256; the
         results do not depend on it, nor on the number of threads (bit for bit)
+    ordered : bool
+        The queries are already in processing order (a part of ``queries[processing_order(queries)]``):
+        measure them in the order given instead of sorting them.
 
     Returns
     -------
@@ -142,19 +208,16 @@ def surface_distances(
         return _empty(n)
     # every entry is written by the compiled loop
     out = DistanceResult(np.empty(n), np.empty((n, 3)), np.empty(n, np.int64))
-    bvh = build_bvh(v, f)
-    if signed:
-        fn, en, vn = pseudonormals(bvh.tri, first_occurrences(v + 0.0)[1][f[bvh.order]])  # seams merged; -0.0 == 0.0
-    else:
-        fn, en, vn = np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3))
+    bvh, pseudo = _tree(v, f, signed)
+    fn, en, vn = pseudo if signed else (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3)))
     sign_mode = 0 if not signed else 1 if normals is None else 2
     cone_normals = normals if normals is not None else np.zeros((0, 3))
-    order = morton_order(q)
+    order = np.arange(n) if ordered else morton_order(q)
     # Whole blocks per chunk: warm starts then never depend on the chunking, nor the results.
-    step = max(1, -(-int(chunk_size) // _BLOCK)) * _BLOCK
+    step = max(1, -(-int(chunk_size) // BLOCK)) * BLOCK
     for s in range(0, n, step):
         query_chunk(bvh.box, bvh.cbox, bvh.right, bvh.start, bvh.count, bvh.tri, bvh.order, bvh.depth, q,
-                    order[s : s + step], cone_normals, cos_t, sin_t, bound2, _BLOCK, sign_mode, fn, en, vn,
+                    order[s : s + step], cone_normals, cos_t, sin_t, bound2, BLOCK, sign_mode, fn, en, vn,
                     out.distance, out.closest, out.index)
         if progress is not None:
             progress(min(s + step, n) / n)
@@ -209,7 +272,7 @@ def sample_distances(
         if progress is not None:
             progress(1.0)
         return out
-    tree = cKDTree(tg)
+    tree = _kept(_key(b"kd", tg), lambda previous: previous or cKDTree(tg))
     p = _METRICS[metric]
     step = max(int(chunk_size), 1)
     for s in range(0, n, step):

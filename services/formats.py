@@ -1,9 +1,10 @@
 """Read surface files into raw arrays: one reader per format, no checks beyond what parsing needs.
 
-Meshes go through trimesh (a scene is flattened with its node transforms), PLY triangle strips through
-plyfile (trimesh reads them as zero faces), point clouds through plyfile or numpy. A reader raises
-:class:`MeshError` for problems it recognises and lets anything else propagate: ``load_surface`` turns
-those into a one-line MeshError.
+Meshes go through trimesh (a scene is flattened with its node transforms), plain OBJ files (only vertices,
+triangles and comments, as most scans are) through a whole-array reader that gives what trimesh gives, PLY
+triangle strips through plyfile (trimesh reads them as zero faces), point clouds through plyfile or numpy.
+A reader raises :class:`MeshError` for problems it recognises and lets anything else propagate:
+``load_surface`` turns those into a one-line MeshError.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import gc
 import io
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,6 +81,11 @@ def _check_declared(path: Path, count: int, max_elements: int | None) -> None:
 
 
 def _read_obj(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
+    simple = plain_obj(data)
+    if simple is not None:
+        vertices, faces = simple
+        _check_declared(path, len(vertices) + len(faces), max_elements)
+        return _like_trimesh(vertices, faces)
     # trimesh silently drops vertices that no face uses; count them from the text so the report says so
     listed, used, n_faces = _obj_vertex_use(data)
     if len(used) and (used[0] < 0 or used[-1] >= listed):
@@ -95,6 +102,93 @@ def _read_obj(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
     if len(raw.faces) == 0:
         raise MeshError(path, "the file has face lines but none could be read")
     return raw
+
+
+_VERTEX_BYTES = bytes(range(128)).translate(None, b"0123456789.+-eE v\n")  # the ASCII a vertex line may not hold
+_FACE_BYTES = bytes(range(128)).translate(None, b"0123456789 f\n")
+_OTHER, _VERTEX, _FACE = 0, 1, 2
+
+
+def plain_obj(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertices and triangles of an OBJ file written in the plainest form, or None for any other.
+
+    Plain means ASCII with only ``v x y z [more numbers]`` lines (the same count of numbers on each),
+    ``f a b c`` lines of three positive vertex numbers, ``#`` comments and blank lines, tokens separated by
+    spaces, ``\\n`` or ``\\r\\n`` line ends. Most scans and CAD exports are; they parse in a few whole-array
+    passes, several times faster than trimesh's Python step per face. The numbers go through the same
+    ``np.fromstring`` trimesh uses, so the values are the same bit for bit. Anything else (normal or
+    texture indices, quads, negative indices, groups, materials, tabs, indentation, continuation lines)
+    gives None, and trimesh reads the file.
+
+    Returns
+    -------
+    vertices : (V, 3) float64, every vertex listed (extra numbers, e.g. colours, ignored)
+    faces : (F, 3) int64, 0-based, each in 0..V-1
+    """
+    if not data.isascii() or (b"\\" in data and (b"\\\n" in data or b"\\\r\n" in data)):  # continuation lines
+        return None
+    if b"\r" in data:
+        data = data.replace(b"\r\n", b"\n")
+    if not data.endswith(b"\n"):
+        data += b"\n"
+    a = np.frombuffer(data, dtype=np.uint8)
+    ends = np.flatnonzero(a == ord("\n"))
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    first = a[starts]
+    kind = np.full(len(starts), _OTHER, dtype=np.uint8)
+    kind[first == ord("v")], kind[first == ord("f")] = _VERTEX, _FACE
+    data_line = kind != _OTHER
+    if not np.all(data_line | (first == ord("#")) | (first == ord("\n"))):
+        return None
+    if np.any(a[starts[data_line] + 1] != ord(" ")):  # 'vn', 'vt', 'fo': not a plain line
+        return None
+    # The line end becomes one more number that no token can produce (NaN; -1 among positive indices):
+    # parsed as a table with one column more, any line with a different count shifts it out of place.
+    vertices = _plain_table(data, a, starts, ends, kind, _VERTEX, b"v", _VERTEX_BYTES, b" nan\n", np.float64)
+    faces = _plain_table(data, a, starts, ends, kind, _FACE, b"f", _FACE_BYTES, b" -1\n", np.int64)
+    if vertices is None or faces is None or vertices.shape[1] < 4 or faces.shape[1] != 4:
+        return None
+    if not np.isnan(vertices[:, -1]).all() or np.isnan(vertices[:, :-1]).any():
+        return None
+    corners = faces[:, :3]
+    if np.any(faces[:, 3] != -1) or corners.min() < 1 or corners.max() > len(vertices):
+        return None
+    return vertices[:, :3].copy(), corners - 1
+
+
+def _plain_table(data: bytes, a: np.ndarray, starts: np.ndarray, ends: np.ndarray, kind: np.ndarray, which: int,
+                 keyword: bytes, forbidden: bytes, line_end: bytes, dtype) -> np.ndarray | None:
+    """The numbers on the lines of one kind, a row per line, with ``line_end`` parsed as a last column."""
+    lines = np.flatnonzero(kind == which)
+    if len(lines) == 0:
+        return None
+    if lines[-1] - lines[0] + 1 == len(lines):  # one block of lines (the usual layout): a slice
+        text = data[starts[lines[0]]:ends[lines[-1]] + 1]
+    else:
+        text = a[np.repeat(kind == which, ends - starts + 1)].tobytes()
+    if len(text.translate(None, forbidden)) != len(text) or text.count(keyword) != len(lines):
+        return None  # a character no plain line has, or the keyword letter inside a line
+    if b"-e" in text or b"+e" in text:  # trimesh rewrites these: leave such files to it
+        return None
+    columns = len(text[: text.index(b"\n")].split())  # the keyword, the numbers, and line_end's one more
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            numbers = np.fromstring(text.replace(keyword, b"").replace(b"\n", line_end), dtype=dtype, sep=" ")
+    except (ValueError, Warning):  # a token that is not a number
+        return None
+    if len(numbers) != len(lines) * columns:
+        return None
+    return numbers.reshape(len(lines), columns)
+
+
+def _like_trimesh(vertices: np.ndarray, faces: np.ndarray) -> RawSurface:
+    """What trimesh makes of the same plain OBJ: vertices no face uses dropped, the others in file order."""
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces] = True
+    inverse = np.zeros(len(vertices), dtype=np.int64)
+    inverse[used] = np.arange(int(used.sum()))
+    return RawSurface(vertices[used], inverse[faces], units=None, unreferenced=int(len(vertices) - used.sum()))
 
 
 _OBJ_VERTEX = re.compile(rb"(?m)^[ \t]*v[ \t]")

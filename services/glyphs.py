@@ -51,11 +51,15 @@ def plan_glyphs(requested: int, available: int, sides: int, budget: int) -> Glyp
 
 
 def choose_samples(candidates: np.ndarray, count: int, seed: int) -> np.ndarray:
-    """``count`` of the candidate sample indices, uniformly at random (deterministic), sorted."""
+    """``count`` of the candidate sample indices, uniformly at random (deterministic), sorted.
+
+    A random key per candidate from raw PCG64 output, the ``count`` smallest kept: the bit generator's
+    stream is stable across NumPy versions, ``Generator.choice`` is not, and glyphs must not move on an upgrade.
+    """
     if count >= len(candidates):
         return np.sort(candidates)
-    rng = np.random.default_rng(seed)
-    return np.sort(rng.choice(candidates, size=count, replace=False))
+    keys = np.random.PCG64(seed).random_raw(len(candidates))
+    return np.sort(candidates[np.argpartition(keys, count)[:count]])
 
 
 def glyph_mesh(start: np.ndarray, end: np.ndarray, radius: float, sides: int) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -55,17 +56,15 @@ class JobSpec(BaseModel):
     @field_validator("callback_url")
     @classmethod
     def _http_only(cls, url: str | None) -> str | None:
-        from urllib.parse import urlsplit
+        # Only the form here: the worker validates specs again, offline. Where the host points is checked
+        # at submit and at each delivery (services.callbacks.check_callback_url).
+        from .callbacks import split_callback_url
 
-        if url is None:
-            return url
-        try:
-            parts = urlsplit(url)
-            parts.port  # noqa: B018 - raises ValueError for a bad port
-        except ValueError as exc:
-            raise ValueError(f"not a URL: {exc}") from None
-        if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise ValueError("must be an http:// or https:// URL with a host")
+        if url is not None:
+            try:
+                split_callback_url(url)
+            except AbstandInputError as exc:
+                raise ValueError(str(exc)) from None
         return url
 
 
@@ -142,8 +141,10 @@ def overall_fraction(stage: str, fraction: float, stages: tuple[str, ...]) -> fl
     return round(done / sum(weights), 4)
 
 
-def job_stages(preset: presets.Preset) -> tuple[str, ...]:
-    middle = ("loading", "sampling", "distances", "statistics") + (("exporting",) if preset.export.formats else ())
+def job_stages(preset: presets.Preset | None) -> tuple[str, ...]:
+    """The stages a job with ``preset`` goes through (None: not known yet, taken as without exports)."""
+    exporting = preset is not None and bool(preset.export.formats)
+    middle = ("loading", "sampling", "distances", "statistics") + (("exporting",) if exporting else ())
     return ("fetching",) + middle + ("uploading",)
 
 
@@ -172,7 +173,7 @@ def now() -> str:
 
 
 def run_job(job: dict, store: Storage, progress: Progress | None = None, *, attempts: int = 4,
-            backoff: float = 1.0, max_input_bytes: int | None = None) -> dict:
+            backoff: float = 1.0, max_input_bytes: int | None = None, measure=None) -> dict:
     """Run one job and return its manifest (also written to the store, last).
 
     Parameters
@@ -184,6 +185,8 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         Stages ``fetching``, the pipeline's, then ``uploading``.
     attempts, backoff
         Storage calls are tried ``attempts`` times, waiting ``backoff * 2**n`` seconds between.
+    measure : callable, optional
+        Who measures the distances (:data:`services.pipeline.Measure`); default: this process.
 
     Raises
     ------
@@ -192,35 +195,22 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
     StorageError
         The store failed ``attempts`` times in a row.
     """
-    from .pipeline import run_comparison  # pulls in the compiled distance engine
+    from .pipeline import measure_here, run_comparison  # pulls in the compiled distance engine
 
     report = progress or (lambda stage, fraction: None)
     job_id, tenant = job["id"], job["tenant"]
-    spec = JobSpec.model_validate(job["spec"])
-    preset = presets.resolve(spec.preset, spec.overrides)
-    keys = {side: input_key(getattr(spec, side), tenant, store) for side in ("reference", "actual")}
+    preset = job_preset(job)
     retry = Retrying(attempts, backoff)
     started, clock = now(), time.perf_counter()
     timings: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix=f"abstand-{job_id}-") as tmp:
-        report("fetching", 0.0)
-        local = {}
-        for i, (side, key) in enumerate(keys.items()):
-            local[side] = Path(tmp, "inputs", side, PurePosixPath(key).name)
-            local[side].parent.mkdir(parents=True)
-            retry(store.get_file, key, local[side])
-            report("fetching", (i + 1) / 2)
+        inputs = fetch_inputs(job, store, Path(tmp), retry, report)
         timings["fetching"] = time.perf_counter() - clock
         out_dir = Path(tmp, "out")
-        try:
-            summary = run_comparison(local["reference"], local["actual"], preset, out_dir, report,
-                                     max_bytes=max_input_bytes)
-        except AbstandInputError as exc:
-            message = str(exc)
-            for side, path in local.items():
-                message = message.replace(str(path), f"{store.url}/{keys[side]}")
-            raise AbstandInputError(message) from None
-        for side, key in keys.items():  # name the stored object, not the worker's temporary copy
+        with inputs.naming_stored_objects():
+            summary = run_comparison(inputs.local["reference"], inputs.local["actual"], preset, out_dir, report,
+                                     max_bytes=max_input_bytes, measure=measure or measure_here)
+        for side, key in inputs.keys.items():  # name the stored object, not the worker's temporary copy
             summary["inputs"][side]["path"] = f"{store.url}/{key}"
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
 
@@ -240,6 +230,44 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
                               storage_retries=retry.retries)
     retry(write_manifest, store, manifest)
     return manifest
+
+
+def job_preset(job: dict) -> presets.Preset:
+    """The job's resolved preset (raises :class:`AbstandInputError` for a bad spec or preset)."""
+    spec = JobSpec.model_validate(job["spec"])
+    return presets.resolve(spec.preset, spec.overrides)
+
+
+class Inputs:
+    """A job's two inputs fetched to a local folder: ``keys`` and ``local`` by side."""
+
+    def __init__(self, store: Storage, keys: dict[str, str], local: dict[str, Path]):
+        self.store, self.keys, self.local = store, keys, local
+
+    @contextmanager
+    def naming_stored_objects(self):
+        """Input errors raised inside name the stored objects, not the worker's temporary copies."""
+        try:
+            yield
+        except AbstandInputError as exc:
+            message = str(exc)
+            for side, path in self.local.items():
+                message = message.replace(str(path), f"{self.store.url}/{self.keys[side]}")
+            raise AbstandInputError(message) from None
+
+
+def fetch_inputs(job: dict, store: Storage, folder: Path, retry: Retrying, report: Progress) -> Inputs:
+    """Fetch the job's reference and actual into ``folder`` (stage "fetching")."""
+    spec = JobSpec.model_validate(job["spec"])
+    keys = {side: input_key(getattr(spec, side), job["tenant"], store) for side in ("reference", "actual")}
+    report("fetching", 0.0)
+    local = {}
+    for i, (side, key) in enumerate(keys.items()):
+        local[side] = folder / "inputs" / side / PurePosixPath(key).name
+        local[side].parent.mkdir(parents=True)
+        retry(store.get_file, key, local[side])
+        report("fetching", (i + 1) / 2)
+    return Inputs(store, keys, local)
 
 
 def build_manifest(job: dict, state: str, *, started_at: str | None = None, preset: dict | None = None,

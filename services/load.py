@@ -8,12 +8,18 @@ Only repairs that change no geometry are made, each counted in ``report["removed
 vertices dropped, vertices at identical positions merged, degenerate and duplicate faces dropped.
 Orientation is reported, not silently changed, with one exception: a closed, consistently oriented
 mesh whose normals all point inward is flipped (and the report says so), so that outside is positive.
+
+Loaded surfaces are kept per process by the sha256 of the file's bytes (:class:`SurfaceCache`), so a QA
+line's nominal is parsed once per worker, not once per job; their arrays are read-only.
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import threading
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,9 +28,7 @@ import numpy as np
 from .errors import MeshError
 from .formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface, read_surface
 from .normals import estimate_normals
-
-# |cross product| below this share of the longest edge squared is zero area up to float64 rounding.
-DEGENERATE_RATIO = 64 * np.finfo(np.float64).eps
+from .repair import clean_mesh, mesh_topology, signed_volume, triangle_areas
 
 
 @dataclass
@@ -61,8 +65,108 @@ class Surface:
         return float(np.linalg.norm(self.vertices.max(axis=0) - self.vertices.min(axis=0)))
 
 
-def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements: int | None = None) -> Surface:
-    """Read, check and minimally repair one surface file.
+# --------------------------------------------------------------------------------------- loaded surfaces
+
+DEFAULT_CACHE_BYTES = 256 * 1024 * 1024
+UNCACHEABLE = ("gltf",)  # a .gltf names sibling buffer files: its own bytes do not fix the surface
+
+
+@dataclass(frozen=True)
+class _Kept:
+    surface: Surface  # arrays read-only
+    nbytes: int
+
+    def copy_for(self, path: Path) -> Surface:
+        """The kept surface as loaded from ``path``: read-only views of its arrays, a report of its own."""
+        s = self.surface
+        report = copy.deepcopy(s.report)
+        report["path"] = str(path)
+        views = [None if a is None else a.view() for a in (s.vertices, s.faces, s.point_normals)]
+        return Surface(str(path), views[0], views[1], views[2], report)
+
+
+class SurfaceCache:
+    """Loaded surfaces by the sha256 of their file's bytes (and format), within a byte budget, LRU.
+
+    A QA line compares each scan against the same nominal, and a worker process lives for many jobs: the
+    nominal is parsed and checked once. Thread-safe; one per process by default (``surface_cache()``).
+
+    Parameters
+    ----------
+    budget : int
+        Bytes of arrays kept at most; 0 keeps nothing. A surface larger than the budget is not kept.
+    """
+
+    def __init__(self, budget: int):
+        self.budget = int(budget)
+        self.nbytes = 0
+        self.hits = self.misses = 0
+        self._kept: OrderedDict[tuple[str, str], _Kept] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._kept)
+
+    def get(self, key: tuple[str, str] | None) -> _Kept | None:
+        with self._lock:
+            kept = self._kept.get(key) if key is not None else None
+            if kept is None:
+                self.misses += 1
+                return None
+            self._kept.move_to_end(key)
+            self.hits += 1
+            return kept
+
+    def keep(self, key: tuple[str, str] | None, surface: Surface) -> _Kept:
+        """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry."""
+        arrays = [None if a is None else _frozen(a) for a in (surface.vertices, surface.faces, surface.point_normals)]
+        frozen = Surface(surface.path, arrays[0], arrays[1], arrays[2], surface.report)
+        kept = _Kept(frozen, sum(a.nbytes for a in arrays if a is not None))
+        with self._lock:
+            if key is None or kept.nbytes > self.budget:
+                return kept
+            previous = self._kept.pop(key, None)
+            self.nbytes += kept.nbytes - (previous.nbytes if previous else 0)
+            self._kept[key] = kept
+            while self.nbytes > self.budget:
+                self.nbytes -= self._kept.popitem(last=False)[1].nbytes
+        return kept
+
+    def clear(self) -> None:
+        with self._lock:
+            self._kept.clear()
+            self.nbytes = 0
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` as a read-only array that owns its memory (a view's base could still be written through)."""
+    if not (type(a) is np.ndarray and a.flags.owndata and a.flags.c_contiguous):
+        a = np.array(a, order="C")
+    a.flags.writeable = False
+    return a
+
+
+_process_cache: SurfaceCache | None = None
+
+
+def surface_cache() -> SurfaceCache:
+    """The process's cache: 256 MiB unless :func:`set_cache_budget` said otherwise."""
+    global _process_cache
+    if _process_cache is None:
+        _process_cache = SurfaceCache(DEFAULT_CACHE_BYTES)
+    return _process_cache
+
+
+def set_cache_budget(budget: int) -> None:
+    """Give the process's cache a budget of ``budget`` bytes (0 = off), emptying it; the job service sets
+    ``ABSTAND_SURFACE_CACHE_BYTES`` here."""
+    global _process_cache
+    _process_cache = SurfaceCache(budget)
+
+
+def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements: int | None = None,
+                 cache: SurfaceCache | None = None) -> Surface:
+    """Read, check and minimally repair one surface file, or take it from the cache of loaded surfaces.
 
     Parameters
     ----------
@@ -72,10 +176,15 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         Refuse files larger than this, before parsing.
     max_elements : int, optional
         Refuse files with more than this many vertices + faces.
+    cache : SurfaceCache, optional
+        Where loaded surfaces are kept by the sha256 of the file's bytes; default: the process's
+        (``surface_cache()``). A file with the same bytes as one loaded before is not parsed again, except
+        with ``max_elements`` (the readers refuse by the counts a file declares, as they parse it).
 
     Returns
     -------
     Surface
+        Its arrays are read-only (they may be shared with the cache and other callers).
         ``report`` holds: path, format, sha256, bytes, kind ("mesh" | "point_cloud"), vertices, faces,
         removed {degenerate_faces, duplicate_faces, unreferenced_vertices, merged_vertices},
         boundary_edges, non_manifold_edges, watertight, consistently_oriented, outward, flipped,
@@ -95,6 +204,13 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
             f"unknown file type {path.suffix or '(no extension)'!r}: expected one of "
             + ", ".join("." + f for f in MESH_FORMATS + CLOUD_FORMATS),
         )
+    digest = hashlib.sha256(data).hexdigest()  # ~1 GB/s: a small share of any parse
+    cache = surface_cache() if cache is None else cache
+    key = (digest, fmt) if fmt not in UNCACHEABLE else None
+    # with max_elements the file is parsed: its readers refuse by the counts the file declares, before parsing
+    kept = cache.get(key) if max_elements is None else None
+    if kept is not None:
+        return kept.copy_for(path)
     try:
         # a parser's runtime warnings on a bad file ("invalid value encountered in cast") say nothing
         # the checks below do not say better
@@ -109,15 +225,9 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         raise MeshError(path, f"not a readable {fmt.upper()} file ({_one_line(exc)})") from None
 
     _check_elements(path, raw, max_elements)
-    report = {
-        "path": str(path),
-        "format": fmt,
-        "sha256": hashlib.sha256(data).hexdigest(),
-        "bytes": len(data),
-    }
-    if raw.faces is None:
-        return _finish_cloud(path, raw, report)
-    return _finish_mesh(path, raw, report)
+    report = {"path": str(path), "format": fmt, "sha256": digest, "bytes": len(data)}
+    surface = _finish_cloud(path, raw, report) if raw.faces is None else _finish_mesh(path, raw, report)
+    return cache.keep(key, surface).copy_for(path)
 
 
 # ------------------------------------------------------------------------------------------------ the file
@@ -166,6 +276,8 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
     vertices, faces = raw.vertices, raw.faces
     if len(vertices) == 0 or len(faces) == 0:
         raise MeshError(path, "not a mesh: no vertices or faces could be read")
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise MeshError(path, f"vertices have {vertices.shape[-1]} coordinates each, expected 3 (x y z)")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError(path, f"faces refer to vertices outside 0..{len(vertices) - 1}")
     _check_finite(path, vertices, "vertices")
@@ -265,151 +377,3 @@ def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
 def _bbox(points: np.ndarray) -> dict:
     low, high = points.min(axis=0), points.max(axis=0)
     return {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))}
-
-
-def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) float64 areas of the triangles ``vertices[faces]``."""
-    v0 = vertices[faces[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0), axis=1)
-
-
-def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Repairs that change no geometry.
-
-    Drops vertices no face uses, merges vertices at identical positions, drops degenerate faces
-    (a repeated vertex, or zero area up to float64 rounding) and duplicate faces (the same vertex set,
-    whatever the winding; the first one is kept), then drops vertices left unused.
-
-    Parameters
-    ----------
-    vertices : (V, 3) float64
-    faces : (F, 3) int64
-
-    Returns
-    -------
-    vertices : (V', 3) float64
-    faces : (F', 3) int64, in the input's order
-    removed : dict of counts: unreferenced_vertices, merged_vertices, degenerate_faces, duplicate_faces
-    """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    vertices, faces, unreferenced = _drop_unused(vertices, faces)
-    first, group = first_occurrences(vertices + 0.0)  # + 0.0 turns -0.0 into 0.0 so that both merge
-    merged = len(vertices) - len(first)
-    if merged:  # each merged vertex keeps the place where it first appeared
-        vertices, faces = vertices[first], group[faces]
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    cross = np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
-    longest = np.max([np.einsum("ij,ij->i", e, e) for e in (v1 - v0, v2 - v1, v0 - v2)], axis=0)
-    degenerate = repeated | (cross <= DEGENERATE_RATIO * longest)
-    faces = faces[~degenerate]
-    first, _ = first_occurrences(np.sort(faces, axis=1))
-    duplicate = len(faces) - len(first)
-    faces = faces[first]
-    vertices, faces, orphaned = _drop_unused(vertices, faces)
-    removed = {
-        "degenerate_faces": int(degenerate.sum()),
-        "duplicate_faces": int(duplicate),
-        "unreferenced_vertices": int(unreferenced + orphaned),
-        "merged_vertices": int(merged),
-    }
-    return vertices, faces, removed
-
-
-def first_occurrences(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Group identical rows, exactly, keeping the order of first appearance.
-
-    ``np.unique(axis=0)`` sorts rows field by field (12 s for 6M float rows); this sorts a 64-bit hash of
-    each row's bytes instead (0.5 s) and checks every group row by row, falling back to ``np.unique`` in
-    the (never yet seen) case of a hash collision.
-
-    Parameters
-    ----------
-    rows : (N, 3) array of an 8-byte dtype (float64 without NaN, or int64)
-
-    Returns
-    -------
-    first : (U,) int64, ascending: the index of each distinct row's first appearance
-    group : (N,) int64: for each row, the position in ``first`` of its distinct row
-    """
-    rows = np.ascontiguousarray(rows)
-    if len(rows) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    bits = rows.view(np.uint64).reshape(len(rows), 3)
-    digest = np.zeros(len(rows), dtype=np.uint64)
-    for column in range(3):
-        digest = _mix(digest ^ bits[:, column])
-    order = np.argsort(digest, kind="stable")  # stable: within a group, the first appearance comes first
-    digest, sorted_bits = digest[order], bits[order]
-    same_hash = digest[1:] == digest[:-1]
-    same_row = np.all(sorted_bits[1:] == sorted_bits[:-1], axis=1)
-    del sorted_bits
-    if np.any(same_hash & ~same_row):  # a collision: be exact the slow way
-        _, start, inverse = np.unique(bits, axis=0, return_index=True, return_inverse=True)
-        rank = np.empty(len(start), dtype=np.int64)
-        rank[np.argsort(start)] = np.arange(len(start))
-        return np.sort(start), rank[inverse.reshape(-1)]
-    starts = np.concatenate([[True], ~same_row])
-    run = np.cumsum(starts) - 1  # run number of each sorted row
-    first_sorted = order[starts]  # first appearance of each run, runs in hash order
-    rank = np.empty(len(first_sorted), dtype=np.int64)
-    by_appearance = np.argsort(first_sorted)
-    rank[by_appearance] = np.arange(len(first_sorted))
-    group = np.empty(len(rows), dtype=np.int64)
-    group[order] = rank[run]
-    return first_sorted[by_appearance], group
-
-
-def _mix(x: np.ndarray) -> np.ndarray:
-    """The splitmix64 finaliser: a bijection of uint64 that spreads every input bit over the output."""
-    with np.errstate(over="ignore"):
-        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
-
-
-def _drop_unused(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    used = np.zeros(len(vertices), dtype=bool)
-    used[faces] = True
-    if used.all():
-        return vertices, faces, 0
-    remap = np.cumsum(used) - 1
-    return vertices[used], remap[faces], int(len(vertices) - used.sum())
-
-
-def mesh_topology(faces: np.ndarray) -> dict:
-    """Edge-based checks of a triangle mesh.
-
-    Returns
-    -------
-    dict
-        boundary_edges (edges of one face), non_manifold_edges (edges of three or more faces), watertight
-        (neither), consistently_oriented (every edge of exactly two faces is traversed once each way).
-    """
-    n = int(faces.max()) + 1
-    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    a, b = directed[:, 0], directed[:, 1]
-    # plain sorts of int64 keys, no argsort: this runs on every load of meshes with millions of faces
-    undirected = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
-    starts = np.flatnonzero(np.concatenate([[True], undirected[1:] != undirected[:-1]]))
-    keys, counts = undirected[starts], np.diff(np.append(starts, len(undirected)))
-    # an edge of two faces is inconsistently wound exactly when both traverse it the same way,
-    # i.e. when its directed key appears twice
-    forward = np.sort(a * n + b)
-    twice = forward[1:][forward[1:] == forward[:-1]]
-    twice_key = np.minimum(twice // n, twice % n) * n + np.maximum(twice // n, twice % n)
-    boundary, non_manifold = int(np.sum(counts == 1)), int(np.sum(counts > 2))
-    return {
-        "boundary_edges": boundary,
-        "non_manifold_edges": non_manifold,
-        "watertight": boundary == 0 and non_manifold == 0,
-        "consistently_oriented": not bool(np.any(counts[np.searchsorted(keys, twice_key)] == 2)),
-    }
-
-
-def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Volume enclosed by a closed mesh, positive when its faces wind counter-clockwise seen from outside."""
-    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    centre = vertices.mean(axis=0)  # about the centroid: less cancellation far from the origin
-    return float(np.einsum("ij,ij->i", v0 - centre, np.cross(v1 - centre, v2 - centre)).sum() / 6.0)

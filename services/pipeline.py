@@ -6,16 +6,18 @@ bar, the worker with a temporary folder that it then uploads. Nothing here knows
 
 from __future__ import annotations
 
+import hashlib
 import json
 import platform
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .distance import DistanceResult, sample_distances, surface_distances, warm_up
+from .distance import BLOCK, DistanceResult, processing_order, sample_distances, surface_distances, warm_up
 from .load import Surface, load_surface
 from .presets import Preset
 from .results import (
@@ -37,6 +39,153 @@ def _no_progress(stage: str, fraction: float) -> None:
     pass
 
 
+Part = tuple[str, int, int]
+"""(direction, start, stop): rows ``start:stop`` of a direction's samples in the engine's processing order."""
+
+
+@dataclass
+class Comparison:
+    """A comparison loaded and sampled: everything that measuring any part of it needs.
+
+    Attributes
+    ----------
+    preset : Preset
+    surfaces : {"reference", "actual"} -> Surface
+    samples : role -> Samples, for every role that is measured from (or, in samples mode, to)
+    directions : the directions measured, "actual_to_reference" first
+    scale : {"diagonal", "of"}, the length relative figures are divided by
+    warnings : list of str, for the summary
+    """
+
+    preset: Preset
+    surfaces: dict[str, Surface]
+    samples: dict[str, Samples]
+    directions: list[str]
+    scale: dict
+    warnings: list[str]
+    _orders: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def fingerprint(self) -> str:
+        """Hex digest naming exactly what is measured: input bytes, resolved preset, engine version.
+
+        Two processes that load the same job compute the same fingerprint, and then the same samples and
+        the same per-sample results bit for bit, so parts measured by different workers fit together.
+        """
+        digest = hashlib.sha256(__version__.encode())
+        for role in ("reference", "actual"):
+            digest.update(str(self.surfaces[role].report.get("sha256")).encode())
+        digest.update(json.dumps(self.preset.model_dump(mode="json"), sort_keys=True).encode())
+        return digest.hexdigest()
+
+    def order(self, direction: str) -> np.ndarray:
+        """The engine's processing order of the direction's samples (computed once)."""
+        if direction not in self._orders:
+            self._orders[direction] = processing_order(self.samples[_roles(direction)[0]].points)
+        return self._orders[direction]
+
+    def parts(self, size: int) -> list[Part]:
+        """Every direction cut into parts of ``size`` rows of its processing order (a multiple of ``BLOCK``)."""
+        if size <= 0 or size % BLOCK:
+            raise ValueError(f"part size must be a positive multiple of {BLOCK}, got {size}")
+        out = []
+        for name in self.directions:
+            n = len(self.samples[_roles(name)[0]])
+            out += [(name, start, min(start + size, n)) for start in range(0, max(n, 1), size)]
+        return out
+
+    def measure(self, part: Part, progress: Callable[[float], None] | None = None) -> DistanceResult:
+        """Distances of one part's samples, row ``i`` for the sample at ``order(direction)[start + i]``."""
+        name, start, stop = part
+        return self._distances(name, self.order(name)[start:stop], progress)
+
+    def measure_whole(self, direction: str, progress: Callable[[float], None] | None = None) -> DistanceResult:
+        """Distances of all of a direction's samples, in sample order: its parts, placed, bit for bit."""
+        return self._distances(direction, None, progress)
+
+    def _distances(self, direction: str, rows: np.ndarray | None, progress) -> DistanceResult:
+        """The engine on the samples ``rows`` (in processing order), or on all (None; the engine orders them)."""
+        source, target = _roles(direction)
+        queries, d = self.samples[source], self.preset.distance
+        points = queries.points if rows is None else queries.points[rows]
+        normals = None if d.cone_angle is None else queries.normals if rows is None else queries.normals[rows]
+        _, upper = d.absolute_bounds(self.scale["diagonal"])
+        common = dict(signed=d.signed, cone_angle=d.cone_angle, max_distance=upper, progress=progress,
+                      query_normals=normals)
+        surface = self.surfaces[target]
+        if d.mode == "surface" and not surface.is_point_cloud:
+            return surface_distances(points, surface.vertices, surface.faces, ordered=rows is not None, **common)
+        partners = self.samples.get(target) if d.mode == "samples" else None
+        if partners is None:
+            partners = Samples(surface.vertices, surface.point_normals, np.full(len(surface.vertices), -1), 0)
+        return sample_distances(points, partners.points, metric=d.metric, target_normals=partners.normals, **common)
+
+    def empty_results(self) -> dict[str, DistanceResult]:
+        """Result arrays for every direction, to :meth:`place` the parts in."""
+        out = {}
+        for name in self.directions:
+            n = len(self.samples[_roles(name)[0]])
+            out[name] = DistanceResult(np.full(n, np.nan), np.full((n, 3), np.nan), np.full(n, -1, np.int64))
+        return out
+
+    def place(self, results: dict[str, DistanceResult], part: Part, piece: DistanceResult) -> None:
+        """Write one measured part into ``results`` at its samples' positions."""
+        name, start, stop = part
+        if len(piece.distance) != stop - start:
+            raise ValueError(f"part {part} has {len(piece.distance)} rows, expected {stop - start}")
+        rows = self.order(name)[start:stop]
+        whole = results[name]
+        whole.distance[rows], whole.closest[rows], whole.index[rows] = piece.distance, piece.closest, piece.index
+
+
+Measure = Callable[[Comparison, Callable[[float], None]], dict[str, DistanceResult]]
+
+
+def measure_here(comparison: Comparison, progress: Callable[[float], None]) -> dict[str, DistanceResult]:
+    """Measure every direction in this process, whole."""
+    names = comparison.directions
+    return {name: comparison.measure_whole(name, lambda fraction, i=i: progress((i + fraction) / len(names)))
+            for i, name in enumerate(names)}
+
+
+def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress: Progress | None = None, *,
+            max_bytes: int | None = None, max_elements: int | None = None,
+            timings: dict[str, float] | None = None) -> Comparison:
+    """Load both inputs and sample them (stages "loading" and "sampling"); see :func:`run_comparison`."""
+    report = progress or _no_progress
+    timings = {} if timings is None else timings
+    clock = time.perf_counter()
+    report("loading", 0.0)
+    surfaces = {
+        "reference": load_surface(reference, max_bytes=max_bytes, max_elements=max_elements),
+        "actual": load_surface(actual, max_bytes=max_bytes, max_elements=max_elements),
+    }
+    timings["loading"] = time.perf_counter() - clock
+    report("loading", 1.0)
+    warnings = _input_warnings(surfaces)
+    names = ["actual_to_reference"] + (["reference_to_actual"] if preset.directions == "both" else [])
+    plan = {name: _roles(name) for name in names}
+    clock = time.perf_counter()
+    report("sampling", 0.0)
+    needed = {source for source, _ in plan.values()}
+    if preset.distance.mode == "samples":
+        needed |= {target for _, target in plan.values()}
+    samples: dict[str, Samples] = {}
+    for i, role in enumerate(sorted(needed)):
+        s = preset.sampling
+        samples[role] = sample_surface(
+            surfaces[role], count=s.count, density=s.density, seed=s.seed, include_vertices=s.include_vertices
+        )
+        report("sampling", (i + 1) / len(needed))
+    timings["sampling"] = time.perf_counter() - clock
+    report("sampling", 1.0)
+    for _, target in plan.values():
+        if preset.distance.mode == "surface" and surfaces[target].is_point_cloud:
+            warnings.append(f"{surfaces[target].path} is a point cloud: distances to it are to its nearest point, "
+                            "not to a surface")
+    return Comparison(preset, surfaces, samples, names, _scale(surfaces, preset), warnings)
+
+
 def run_comparison(
     reference: str | Path,
     actual: str | Path,
@@ -46,11 +195,13 @@ def run_comparison(
     *,
     max_bytes: int | None = None,
     max_elements: int | None = None,
+    measure: Measure = measure_here,
 ) -> dict:
     """Compare ``actual`` against ``reference`` as ``preset`` says and write the results to ``out_dir``.
 
-    Writes ``summary.json`` and, per direction, ``samples_<direction>.npz`` (points, normals, distance,
-    closest, index, face, status). Returns the summary dict (the same as the JSON).
+    Writes ``summary.json`` and, per direction unless ``preset.export.samples`` is off,
+    ``samples_<direction>.npz`` (points, normals, distance, closest, index, face, status), and the
+    preset's exports. Returns the summary dict (the same as the JSON).
 
     Parameters
     ----------
@@ -64,76 +215,49 @@ def run_comparison(
         Called with the stage names of ``STAGES`` and a fraction in [0, 1] of that stage.
     max_bytes, max_elements : int, optional
         Refuse inputs over these sizes (``MeshError``).
+    measure : callable(comparison, progress) -> {direction: DistanceResult}
+        Who measures the parts: this process (default), or the job service's workers together.
     """
     report = progress or _no_progress
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     started = time.perf_counter()
+    comparison = prepare(reference, actual, preset, report, max_bytes=max_bytes, max_elements=max_elements,
+                         timings=timings)
 
-    def stage(name: str):
-        timings[name] = time.perf_counter()
-        report(name, 0.0)
-
-    def done(name: str):
-        timings[name] = time.perf_counter() - timings[name]
-        report(name, 1.0)
-
-    stage("loading")
-    surfaces = {
-        "reference": load_surface(reference, max_bytes=max_bytes, max_elements=max_elements),
-        "actual": load_surface(actual, max_bytes=max_bytes, max_elements=max_elements),
-    }
-    done("loading")
-    warnings = _input_warnings(surfaces)
-    scale = _scale(surfaces, preset)
-
-    names = ["actual_to_reference"] + (["reference_to_actual"] if preset.directions == "both" else [])
-    plan = {name: _roles(name) for name in names}
-    stage("sampling")
-    needed = {source for source, _ in plan.values()}
-    if preset.distance.mode == "samples":
-        needed |= {target for _, target in plan.values()}
-    samples: dict[str, Samples] = {}
-    for i, role in enumerate(sorted(needed)):
-        s = preset.sampling
-        samples[role] = sample_surface(
-            surfaces[role], count=s.count, density=s.density, seed=s.seed, include_vertices=s.include_vertices
-        )
-        report("sampling", (i + 1) / len(needed))
-    done("sampling")
-
-    compile_started = time.perf_counter()
+    clock = time.perf_counter()
     warm_up()
-    timings["compile"] = time.perf_counter() - compile_started
-    stage("distances")
-    lower, upper = preset.distance.absolute_bounds(scale["diagonal"])
+    timings["compile"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    report("distances", 0.0)
+    measured = measure(comparison, lambda fraction: report("distances", fraction))
+    lower, upper = preset.distance.absolute_bounds(comparison.scale["diagonal"])
     results: dict[str, DirectionResult] = {}
-    for i, name in enumerate(names):
-        source, target = plan[name]
+    for name in comparison.directions:
+        source = comparison.samples[_roles(name)[0]]
+        status = _status(measured[name].distance, lower, upper, preset.distance.cone_angle is not None)
+        results[name] = DirectionResult(name, source, measured[name], status)
+    timings["distances"] = time.perf_counter() - clock
+    report("distances", 1.0)
 
-        def direction_progress(fraction: float, i: int = i) -> None:
-            report("distances", (i + fraction) / len(names))
+    clock = time.perf_counter()
+    report("statistics", 0.0)
+    summary = _summarise(results, comparison.surfaces, comparison.samples, preset, comparison.scale,
+                         comparison.warnings)
+    timings["statistics"] = time.perf_counter() - clock
+    report("statistics", 1.0)
 
-        measured, fallback = _measure(samples[source], surfaces[target], samples.get(target), preset, upper,
-                                      direction_progress)
-        if fallback:
-            warnings.append(fallback)
-        status = _status(measured.distance, lower, upper, preset.distance.cone_angle is not None)
-        results[name] = DirectionResult(name, samples[source], measured, status)
-    done("distances")
-
-    stage("statistics")
-    summary = _summarise(results, surfaces, samples, preset, scale, warnings)
-    done("statistics")
-
-    artifacts = [_write_samples(out_dir, result) for result in results.values()]
+    artifacts = [_write_samples(out_dir, result) for result in results.values()] if preset.export.samples else []
     if preset.export.formats:
         from .export import write_exports  # imported when needed: matplotlib is slow to import
 
-        stage("exporting")
+        clock = time.perf_counter()
+        report("exporting", 0.0)
+        surfaces = comparison.surfaces
         artifacts += write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], results)
-        done("exporting")
+        timings["exporting"] = time.perf_counter() - clock
+        report("exporting", 1.0)
     timings["total"] = time.perf_counter() - started
     summary["timings"] = {key: round(value, 6) for key, value in timings.items()}
     summary["artifacts"] = artifacts + [{"name": "summary.json", "content_type": "application/json"}]
@@ -159,32 +283,6 @@ def _scale(surfaces: dict[str, Surface], preset: Preset) -> dict:
     else:
         points, of = surfaces["reference"].vertices, "reference"
     return {"diagonal": float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))), "of": of}
-
-
-def _measure(
-    queries: Samples,
-    target: Surface,
-    target_samples: Samples | None,
-    preset: Preset,
-    upper: float | None,
-    progress: Callable[[float], None],
-) -> tuple[DistanceResult, str | None]:
-    """Distances of ``queries`` to ``target`` by the preset's mode; a point-cloud target uses its points."""
-    d = preset.distance
-    common = dict(
-        signed=d.signed, query_normals=queries.normals, cone_angle=d.cone_angle, max_distance=upper, progress=progress
-    )
-    if d.mode == "surface" and not target.is_point_cloud:
-        return surface_distances(queries.points, target.vertices, target.faces, **common), None
-    fallback = None
-    if target_samples is None or d.mode == "surface":
-        target_samples = Samples(target.vertices, target.point_normals, np.full(len(target.vertices), -1), 0)
-        if d.mode == "surface":
-            fallback = f"{target.path} is a point cloud: distances to it are to its nearest point, not to a surface"
-    result = sample_distances(
-        queries.points, target_samples.points, metric=d.metric, target_normals=target_samples.normals, **common
-    )
-    return result, fallback
 
 
 def _status(distance: np.ndarray, lower: float | None, upper: float | None, cone: bool) -> np.ndarray:

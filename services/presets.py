@@ -131,9 +131,10 @@ class Color(_Section):
         "neutral", description="Where single-colour geometry (context, excluded) takes its colour from, when one "
         "of its colours is far (CIELAB) from the active scale; else the farthest sRGB colour is used."
     )
-    range: Literal["auto", "symmetric"] | tuple[float, float] = Field(
-        "auto", description="auto: the data (from 0 when unsigned); symmetric: about zero; or [low, high]. "
-        "Automatic ranges are widened to round ticks."
+    range: Literal["auto", "symmetric", "robust"] | tuple[float, float] = Field(
+        "auto", description="auto: the data (from 0 when unsigned); symmetric: about zero; robust: the 1st to "
+        "the 99th percentile (from 0 when unsigned), values beyond in the end colours and counted; or "
+        "[low, high]. Automatic ranges are widened to round ticks."
     )
     steps: int = Field(16, ge=2, le=256, description="Number of discrete colour steps (one material each).")
 
@@ -141,7 +142,7 @@ class Color(_Section):
     @classmethod
     def _ordered(cls, value):
         if not isinstance(value, str) and not value[0] < value[1]:
-            raise ValueError("color.range must be auto, symmetric or [low, high] with low < high")
+            raise ValueError("color.range must be auto, symmetric, robust or [low, high] with low < high")
         return value
 
     @field_validator("map", "glyph_map", "neutral_map")
@@ -201,6 +202,9 @@ class Export(_Section):
         "2.0; png: preview render; histogram: PNG+SVG. Every colour-coded export comes with legend.png."
     )
     polygon_budget: int = Field(2_000_000, ge=1000, description="Faces in the whole OBJ scene at most.")
+    samples: bool = Field(True, description="Write the per-sample arrays samples_<direction>.npz (about 85 bytes "
+                          "per sample: points, normals, distances, partners, status). A QA line that keeps only "
+                          "the summary and verdict turns this off.")
 
 
 class Preset(_Section):

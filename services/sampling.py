@@ -18,10 +18,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, prange
 
 from .errors import AbstandInputError
-from .load import Surface, triangle_areas
+from .load import Surface
 from .normals import face_normals, vertex_normals
+from .repair import triangle_areas
 
 CHUNK = 1 << 20  # samples drawn per batch: bounds the temporaries; part of the random stream's definition
 
@@ -131,21 +133,36 @@ def sample_surface(
         chosen = np.searchsorted(cumulative, u * cumulative[-1], side="right")
         np.minimum(chosen, len(faces) - 1, out=chosen)
         r1, r2 = np.sqrt(_uniform(bits, n)), _uniform(bits, n)
-        # uniform barycentric weights (Osada et al. 2002): (1 - sqrt r1, sqrt r1 (1 - r2), sqrt r1 r2),
-        # applied as a + s (b - a) + t (c - a): exact on faces in a coordinate plane
-        tri = faces[chosen]
-        a = vertices[tri[:, 0]]
-        out = points[start : start + n]
-        np.multiply(vertices[tri[:, 1]] - a, (r1 * (1.0 - r2))[:, None], out=out)
-        out += (vertices[tri[:, 2]] - a) * (r1 * r2)[:, None]
-        out += a
-        normals[start : start + n] = unit[chosen]
-        face[start : start + n] = chosen
+        # uniform barycentric weights (Osada et al. 2002): (1 - sqrt r1, sqrt r1 (1 - r2), sqrt r1 r2)
+        _place(vertices, faces, unit, chosen, r1 * (1.0 - r2), r1 * r2, points[start : start + n],
+               normals[start : start + n], face[start : start + n])
     if include_vertices:
         points[count:] = vertices[corners]
         normals[count:] = vertex_normals(vertices, faces)[corners]
         face[count:] = -1
     return Samples(points, normals, face, count)
+
+
+@njit(parallel=True, cache=True)
+def _place(vertices, faces, unit, chosen, s, t, points, normals, face):
+    """Sample i at a + s[i] (b - a) + t[i] (c - a) on face chosen[i] = (a, b, c), with that face's normal.
+
+    Evaluated as ((b - a) s + (c - a) t) + a, the order NumPy's array expression used (no fused
+    multiply-add), so the points are the same bit for bit; exact on faces in a coordinate plane."""
+    for i in prange(chosen.shape[0]):
+        f = chosen[i]
+        ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
+        for k in range(3):
+            a = vertices[ia, k]
+            points[i, k] = ((vertices[ib, k] - a) * s[i] + (vertices[ic, k] - a) * t[i]) + a
+            normals[i, k] = unit[f, k]
+        face[i] = f
+
+
+def warm_up() -> None:
+    """Compile the sampling kernel (or load it from numba's cache), e.g. in a worker before it forks."""
+    triangle = Surface("warm-up", np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]))
+    sample_surface(triangle, count=4)
 
 
 def _uniform(bits: np.random.PCG64, n: int) -> np.ndarray:

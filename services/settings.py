@@ -7,9 +7,10 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from .callbacks import DEFAULT_DENIED_NETWORKS, parse_networks
 from .errors import AbstandInputError
 
 DEFAULT_TENANT = "default"
@@ -47,12 +48,33 @@ class Settings(BaseSettings):
     storage_attempts: int = Field(4, ge=1, description="Tries of one storage call before the job fails.")
     storage_backoff: float = Field(1.0, ge=0, description="First retry delay (s); doubles each try.")
     record_ttl: int = Field(7 * 24 * 3600, ge=60, description="Live job records in Redis expire after (s).")
+    surface_cache_bytes: int = Field(256 * 1024 * 1024, ge=0, description="Loaded input surfaces each worker "
+                                     "process keeps, by file sha256 (LRU; 0 = off): a repeated nominal is parsed once.")
+    split_samples: int = Field(2_000_000, ge=0, description="A job measuring more samples than this (all "
+                                                            "directions) is shared between workers in parts.")
+    split_part_samples: int = Field(262_144, ge=256, multiple_of=256,
+                                    description="Samples per part of a shared job (a multiple of 256).")
+    split_helpers: int = Field(4, ge=0, le=64, description="Helper tasks a shared job queues for other workers.")
 
     webhook_secret: str | None = Field(None, description="HMAC-SHA256 key signing webhook deliveries; "
                                                          "jobs with a callback_url are refused without it.")
     webhook_attempts: int = Field(5, ge=1, le=20, description="Deliveries tried per job before giving up.")
     webhook_backoff: float = Field(2.0, ge=0, description="Delay before the first retry (s); doubles each try.")
     webhook_timeout: float = Field(10.0, gt=0, le=60, description="One delivery's connect+read limit (s).")
+    callback_denied_networks: str = Field(
+        DEFAULT_DENIED_NETWORKS, description="Comma-separated CIDRs a callback_url may not resolve into (refused at "
+        "submit and at every delivery); default: loopback, link-local, unspecified, multicast, metadata addresses.")
+    callback_allowed_networks: str = Field("", description="Comma-separated CIDRs called even when denied above, "
+                                                           "e.g. 127.0.0.1/32 for a receiver on the same host.")
+
+    @field_validator("callback_denied_networks", "callback_allowed_networks")
+    @classmethod
+    def _networks(cls, value: str) -> str:
+        try:
+            parse_networks(value)
+        except AbstandInputError as exc:
+            raise ValueError(str(exc)) from None
+        return value
 
     @model_validator(mode="after")
     def _limits_ordered(self) -> Settings:

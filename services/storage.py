@@ -77,6 +77,7 @@ class Storage(Protocol):
     def key_from_uri(self, uri: str) -> str: ...
     def children(self, prefix: str, start_after: str = "", limit: int = 1000) -> list[str]: ...
     def objects(self, prefix: str, limit: int = 1000) -> list[str]: ...
+    def delete(self, key: str) -> None: ...
 
 
 @contextmanager
@@ -146,6 +147,13 @@ class FileStorage:
 
     def presigned_url(self, key: str, expires: int) -> str | None:
         return None  # the API serves filesystem objects through its own route
+
+    def delete(self, key: str) -> None:
+        """Remove an object; one that is not there is no error."""
+        try:
+            self._path(key).unlink(missing_ok=True)
+        except OSError as exc:
+            raise StorageError(f"cannot delete {key!r} from {self.url}: {exc.strerror or exc}") from exc
 
     def check(self) -> None:
         if not (self.root.is_dir() and os.access(self.root, os.W_OK)):
@@ -231,8 +239,12 @@ class S3Storage:
         return self._put(key, data, len(data))
 
     def _put(self, key, body, size: int) -> int:
+        # CRC32, not SHA256, as the checksum the server verifies: over http SigV4 already signs the body's
+        # SHA256, over https botocore leaves the body unsigned and TLS guards it; a SHA256 checksum cost both
+        # ends one more pass over every byte (85 MB samples on loopback SeaweedFS: 0.61 s, not 0.68 s).
+        # One PUT: multipart (2-4 parts of 20-40 MB at once) was no faster there (0.51-0.53 s vs 0.53 s).
         self._call("writing", key, self.client.put_object, Bucket=self.bucket, Key=self._key(key), Body=body,
-                   ContentType=content_type(key), ChecksumAlgorithm="SHA256")
+                   ContentType=content_type(key), ChecksumAlgorithm="CRC32")
         return size
 
     def get_file(self, key: str, path: Path) -> None:
@@ -253,6 +265,10 @@ class S3Storage:
         except ObjectNotFound:
             return None
         return int(head["ContentLength"])
+
+    def delete(self, key: str) -> None:
+        """Remove an object; one that is not there is no error (S3's own semantics)."""
+        self._call("deleting", key, self.client.delete_object, Bucket=self.bucket, Key=self._key(key))
 
     def presigned_url(self, key: str, expires: int) -> str | None:
         return self.signer.generate_presigned_url(

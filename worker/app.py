@@ -20,7 +20,10 @@ class Runtime:
     """What a task and the API need besides Celery: settings, the store and the live state."""
 
     def __init__(self, settings: Settings):
+        from services.load import set_cache_budget
+
         self.settings = settings
+        set_cache_budget(settings.surface_cache_bytes)
         self.celery = None  # the Celery app, to queue webhook deliveries from anywhere a job ends
 
     @cached_property
@@ -71,19 +74,22 @@ def make_celery(settings: Settings) -> Celery:
     )
     app.abstand = Runtime(settings)
     app.abstand.celery = app
-    from . import tasks, webhooks
+    from . import split, tasks, webhooks
 
     tasks.register(app)
+    split.register(app)
     webhooks.register(app)
     return app
 
 
 def warm_up() -> None:
-    """Compile the distance engine once in the parent, so every forked pool child starts warm."""
+    """Compile the distance and sampling kernels once in the parent, so every forked pool child starts warm."""
     try:
         from services.distance import warm_up as warm_up_engine
+        from services.sampling import warm_up as warm_up_sampling
 
         warm_up_engine()
+        warm_up_sampling()
     except Exception:  # warming is an optimisation; a broken engine shows in the first job instead
         log.warning("could not warm up the distance engine", exc_info=True)
 

@@ -22,6 +22,8 @@ HELP = {
     "abstand_jobs_finished_total": ("counter", "Jobs that reached a terminal state, by state."),
     "abstand_job_failures_total": ("counter", "Failed jobs by error type."),
     "abstand_webhook_deliveries_total": ("counter", "Webhook attempts by outcome (delivered, retried, failed)."),
+    "abstand_parts_measured_total": ("counter", "Parts of shared (split) jobs measured, by the job's worker or a "
+                                                "helper."),
     STAGE_HISTOGRAM: ("histogram", "Duration of each stage of succeeded jobs."),
 }
 

@@ -134,6 +134,17 @@ class RedisLive:
         """Only one watchdog recovers a given dead job."""
         return bool(self._do(self.redis.set, PREFIX + "recover:" + job_id, "1", nx=True, px=int(ttl * 1000)))
 
+    def mark_part_done(self, plan: str, part: str) -> None:
+        """Record that a part of a shared job is measured and in the store (see worker/split.py)."""
+        key = PREFIX + "parts-done:" + plan
+        pipe = self.redis.pipeline()
+        pipe.sadd(key, part)
+        pipe.expire(key, self.ttl)
+        self._do(pipe.execute)
+
+    def parts_done(self, plan: str) -> set[str]:
+        return set(self._do(self.redis.smembers, PREFIX + "parts-done:" + plan))
+
     def add_metrics(self, increments: dict[str, float]) -> None:
         """Add to the service-wide metric values (one hash that every API and worker process shares)."""
         pipe = self.redis.pipeline(transaction=False)
@@ -163,6 +174,7 @@ class MemoryLive:
         self.run_set: set[str] = set()
         self.values: dict[str, float] = {}
         self.by_tenant: dict[str, set[str]] = {}
+        self.done_parts: dict[str, set[str]] = {}
 
     def _get(self, name):
         value, expiry = self.keys.get(name, (None, 0))
@@ -265,6 +277,14 @@ class MemoryLive:
                 return False
             self._set("recover:" + job_id, "1", ttl)
             return True
+
+    def mark_part_done(self, plan, part):
+        with self.lock:
+            self.done_parts.setdefault(plan, set()).add(part)
+
+    def parts_done(self, plan):
+        with self.lock:
+            return set(self.done_parts.get(plan, ()))
 
     def add_metrics(self, increments):
         with self.lock:

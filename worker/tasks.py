@@ -17,6 +17,7 @@ from services.errors import AbstandInputError
 from services.storage import StorageError
 
 from . import webhooks
+from .split import SharedMeasure
 from .state import LiveUnavailable
 
 log = logging.getLogger("abstand.worker")
@@ -172,13 +173,17 @@ def _run(runtime, job: dict, owner: str, starts: int, started: float) -> str:
     job_id = job["id"]
     heartbeat = Heartbeat(live, job_id, owner, settings)
     heartbeat.start()
-    reporter = Reporter(live, job_id, owner, jobs.job_stages(_preset_or_default(job)), settings,
-                        started)
+    reporter = Reporter(live, job_id, owner, jobs.job_stages(None), settings, started)
     timed_out = f"the job ran longer than its time limit of {settings.soft_time_limit} s"
-    try:
+    measure = SharedMeasure(runtime, job, owner)
+    try:  # everything from here on, imports included, may meet the time limit: the finally must run
+        preset = _preset_or_none(job)  # a bad preset fails in run_job, with the reason
+        if preset is not None:
+            reporter.stages = jobs.job_stages(preset)
+            measure.start(preset)
         job = dict(job, attempt=starts)
         manifest = jobs.run_job(job, store, reporter, attempts=settings.storage_attempts,
-                                backoff=settings.storage_backoff)
+                                backoff=settings.storage_backoff, measure=measure)
         _quietly(live.update, job_id, state="succeeded", finished_at=manifest["finished_at"],
                  progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
         webhooks.job_ended(runtime, manifest, job.get("queue"))
@@ -202,17 +207,15 @@ def _run(runtime, job: dict, owner: str, starts: int, started: float) -> str:
         heartbeat.stopped.set()
         _quietly(live.mark_running, job_id, False)
         _quietly(live.release_lease, job_id, owner)
+        measure.clean_up()  # the job has ended: its parts are in its artifacts, or no longer wanted
     return "failed"
 
 
-def _preset_or_default(job):
-    from services import presets
-
-    spec = jobs.JobSpec.model_validate(job["spec"])
+def _preset_or_none(job):
     try:
-        return presets.resolve(spec.preset, spec.overrides)
+        return jobs.job_preset(job)
     except AbstandInputError:
-        return presets.resolve("asymmetric")  # run_job raises the real error right after
+        return None
 
 
 @signals.task_failure.connect

@@ -12,6 +12,7 @@ from datetime import datetime, timezone
 
 from services import jobs
 
+from . import webhooks
 from .state import LiveUnavailable
 
 log = logging.getLogger("abstand.watchdog")
@@ -54,8 +55,9 @@ class Watchdog(threading.Thread):
         job = record["job"]
         live.mark_running(job_id, False)
         manifest = jobs.read_manifest(store, job["tenant"], job_id)
-        if manifest is not None:  # it finished, but Redis missed the news
+        if manifest is not None:  # it finished, but Redis missed the news (and perhaps its webhook too)
             live.update(job_id, state=manifest["state"], finished_at=manifest["finished_at"])
+            webhooks.job_recovered(self.runtime, manifest, job.get("queue"))
             return
         started = record.get("started_at")
         if started and _age(started) > settings.hard_time_limit:

@@ -10,9 +10,16 @@ import plyfile
 import pytest
 import trimesh
 
+from services import formats, load
 from services.errors import MeshError
-from services.formats import strips_to_triangles
-from services.load import load_surface
+from services.formats import plain_obj, strips_to_triangles
+from services.load import SurfaceCache, load_surface
+
+
+@pytest.fixture(autouse=True)
+def parse_every_time(monkeypatch):
+    """These tests are about parsing and checking: no surface comes from an earlier test's cache."""
+    monkeypatch.setattr(load, "_process_cache", SurfaceCache(0))
 
 
 def refusal(path, **kwargs) -> str:
@@ -342,9 +349,9 @@ def test_topology_checks_agree_with_trimesh_on_the_shared_meshes(meshes_dir):
 
 
 def test_a_hash_collision_while_merging_still_groups_exactly(monkeypatch, write_obj, cube):
-    from services import load
+    from services import repair
 
-    monkeypatch.setattr(load, "_mix", lambda x: np.zeros_like(x))  # every row collides
+    monkeypatch.setattr(repair, "_mix", lambda x: np.zeros_like(x))  # every row collides
     vertices, faces = cube
     doubled = np.vstack([vertices, vertices])  # each corner twice: faces 0-11 use the first, 12-23 the copy
     surface = load_surface(write_obj("twice.obj", doubled, np.vstack([faces, faces[:, ::-1] + 8])))
@@ -458,3 +465,109 @@ def test_points_or_lines_in_a_scene_are_ignored_with_a_warning(tmp_path):
     report = load_surface(tmp_path / "mixed.glb").report
     assert report["faces"] == 12 and report["bbox"]["max"] == pytest.approx([0.5, 0.5, 0.5])
     assert "1 non-mesh geometries (lines or points) in the file were ignored" in report["warnings"]
+
+
+# ------------------------------------------------------------------------------- the plain-OBJ fast path
+
+
+def both_ways(path, monkeypatch):
+    """(fast path's result, trimesh's result) for ``path``: a Surface each, or the MeshError message."""
+
+    def attempt():
+        try:
+            return load_surface(path)
+        except MeshError as error:
+            return str(error)
+
+    fast = attempt()
+    with monkeypatch.context() as m:
+        m.setattr(formats, "plain_obj", lambda data: None)
+        slow = attempt()
+    return fast, slow
+
+
+def assert_identical(fast, slow) -> None:
+    if isinstance(slow, str) or isinstance(fast, str):
+        assert fast == slow
+        return
+    for name in ("vertices", "faces"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), name
+        assert np.array_equal(a, b), name  # exact, bit for bit (no NaN in loaded surfaces)
+    assert fast.point_normals is None and slow.point_normals is None
+    assert fast.report == slow.report
+
+
+PLAIN_SHARED = {"fandisk.obj", "ogre.obj", "rocker-arm.obj", "stanford-bunny.obj"}
+
+
+@pytest.mark.parametrize("name", ["bunny-10pct.obj", "fandisk-20pct.obj", "fandisk.obj", "ogre.obj",
+                                  "rocker-arm.obj", "spot.obj", "stanford-bunny.obj"])
+def test_the_plain_obj_path_loads_every_shared_mesh_exactly_as_trimesh(meshes_dir, monkeypatch, name):
+    path = meshes_dir / name
+    assert (plain_obj(path.read_bytes()) is not None) == (name in PLAIN_SHARED)  # vn/vt indices: trimesh's
+    assert_identical(*both_ways(path, monkeypatch))
+
+
+def _plain_variants(vertices: np.ndarray, faces: np.ndarray) -> dict[str, str]:
+    v = [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+    f = [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces.tolist()]
+    half, part = len(v) // 2, len(f) // 3
+    return {
+        "crlf": "\r\n".join(v + f) + "\r\n",
+        "colours": "\n".join(line + " 0.5 0.25 1" for line in v) + "\n" + "\n".join(f) + "\n",
+        "w coordinate": "\n".join(line + " 1.0" for line in v) + "\n" + "\n".join(f) + "\n",
+        "no final newline": "\n".join(v + f),
+        "comments and blank lines": "# made by hand\n\n" + "\n".join(v) + "\n# faces\n\n" + "\n".join(f) + "\n#",
+        "interleaved": "\n".join(v[:half] + f[:part] + ["# more"] + v[half:] + f[part:]) + "\n",
+        "runs of spaces": "\n".join(line.replace(" ", "   ") + "  " for line in v + f) + "\n",
+        "exponents and signs": "\n".join(f"v {x:+.6e} {y:.9E} {z:+.17g}" for x, y, z in vertices.tolist())
+        + "\n" + "\n".join(f) + "\n",
+    }
+
+
+@pytest.mark.parametrize("variant", ["crlf", "colours", "w coordinate", "no final newline", "comments and blank lines",
+                                     "interleaved", "runs of spaces", "exponents and signs"])
+def test_plain_obj_variants_take_the_fast_path_and_load_exactly_as_trimesh(meshes_dir, write, monkeypatch,
+                                                                            variant):
+    raw = trimesh.load_mesh(meshes_dir / "fandisk.obj", process=False)
+    listed = np.vstack([raw.vertices, raw.vertices[:5] * 1.5])  # and five vertices no face uses
+    path = write("variant.obj", _plain_variants(listed, np.asarray(raw.faces))[variant])
+    assert plain_obj(path.read_bytes()) is not None
+    fast, slow = both_ways(path, monkeypatch)
+    assert_identical(fast, slow)
+    assert fast.report["removed"]["unreferenced_vertices"] == 5
+
+
+@pytest.mark.parametrize("text", [
+    "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n",  # a quad
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\n",  # normal indices
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\n",  # texture indices
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n",  # relative indices
+    "o part\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # an object name
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\ng a\nusemtl red\ns 1\nf 1 2 3\n",  # groups and materials
+    "v\t0 0 0\nv 1\t0 0\nv 0 1 0\nf 1 2 3\n",  # tabs
+    " v 0 0 0\n v 1 0 0\n v 0 1 0\nf 1 2 3\n",  # indentation
+    "v 0 0 \\\n0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # a continuation line
+    "# caf\u00e9\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # not ASCII
+    "v 0 0 0\nv 1 0 0 1\nv 0 1 0\nv 2 2\nf 1 2 3\n",  # differing numbers per line
+    "v 0 0 0\nv 1 0 0\nv 0 1 0 0\nf 1 2 3\n",  # one line longer, one count off
+    "v 0 0\nv 1 0\nv 0 1\nf 1 2 3\n",  # two coordinates
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",  # an index past the vertices
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n",  # index 0
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 f\n",  # the keyword inside a line
+    "v 1.5-e3 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # trimesh rewrites '-e'
+    "v 1-2 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # not a number
+    "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",  # NaN
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\n",  # no faces
+    "f 1 2 3\n",  # no vertices
+    "v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n",  # a line element
+])
+def test_anything_but_plain_obj_is_left_to_trimesh_with_the_same_result(write, monkeypatch, text):
+    path = write("odd.obj", text)
+    assert plain_obj(path.read_bytes()) is None
+    assert_identical(*both_ways(path, monkeypatch))
+
+
+def test_an_obj_with_two_coordinates_per_vertex_is_refused(write):
+    assert "2 coordinates each, expected 3" in refusal(write("flat.obj", "v 0 0\nv 1 0\nv 0 1\nf 1 2 3\n"))

@@ -152,3 +152,14 @@ def test_tolerance_scheme_is_neutral_in_band_and_signal_colours_outside():
 def test_tolerance_map_without_a_band_is_an_error():
     with pytest.raises(PresetError, match="tolerance"):
         build_scale("tolerance", np.array([0.0, 1.0]), signed=True)
+
+
+def test_robust_range_spreads_the_bulk_over_the_steps_and_counts_the_outliers():
+    values = np.concatenate([np.random.default_rng(3).uniform(0.0, 1.0, 10_000), [50.0, 80.0, 120.0]])
+    auto = build_scale("black-body", values, range_="auto", steps=16)
+    robust = build_scale("black-body", values, range_="robust", steps=16)
+    assert auto.high >= 120.0 and auto.above == 0
+    steps_used = lambda scale: len(np.unique(np.digitize(values[values <= 1.0], scale.edges)))
+    assert steps_used(auto) <= 2 < 12 <= steps_used(robust)
+    assert robust.low == 0.0 and 0.99 <= robust.high < 2.0
+    assert robust.above == int((values > robust.high).sum()) >= 3

@@ -58,3 +58,18 @@ def test_a_prism_has_at_most_six_sides():
     assert resolve("symmetric").glyphs.shape == "prism"
     with pytest.raises(PresetError, match="glyphs.sides"):
         resolve("asymmetric", {"glyphs": {"shape": "prism", "sides": 8}})
+
+
+def test_glyph_samples_are_distinct_deterministic_and_uniform():
+    from services.glyphs import choose_samples
+
+    candidates = np.arange(100, 300)
+    chosen = choose_samples(candidates, 50, seed=7)
+    assert len(set(chosen)) == 50 and set(chosen) <= set(candidates) and list(chosen) == sorted(chosen)
+    np.testing.assert_array_equal(choose_samples(candidates, 50, seed=7), chosen)
+    assert not np.array_equal(choose_samples(candidates, 50, seed=8), chosen)
+    # every candidate equally likely: over 400 seeds each is picked 100 times on average (binomial sd ~8.7)
+    counts = np.zeros(len(candidates))
+    for seed in range(400):
+        counts[choose_samples(candidates, 50, seed) - 100] += 1
+    assert counts.min() > 60 and counts.max() < 140

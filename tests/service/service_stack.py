@@ -225,6 +225,7 @@ def service_env(redis_url: str, s3_endpoint: str, **extra) -> dict:
         "ABSTAND_WEBHOOK_ATTEMPTS": "4",
         "ABSTAND_WEBHOOK_BACKOFF": "0.3",
         "ABSTAND_WEBHOOK_TIMEOUT": "5",
+        "ABSTAND_CALLBACK_ALLOWED_NETWORKS": "127.0.0.1/32",  # the tests' receivers listen on loopback
         "PYTHONUNBUFFERED": "1",
     })
     env.update(extra)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import time
+import zlib
 
 import httpx
 import pytest
@@ -87,6 +89,21 @@ def test_3d_types_are_stored_with_their_content_types(seaweed):
                            ("a.png", "image/png"), ("a.json", "application/json")):
         store.put_bytes(f"t/{name}", b"x")
         assert client.head_object(Bucket=BUCKET, Key=f"types/t/{name}")["ContentType"] == expected
+
+
+def test_every_upload_carries_a_crc32_of_its_bytes(seaweed, tmp_path):
+    store = S3Storage(BUCKET, "sums", endpoint_url=seaweed.endpoint, access_key_id=S3_KEY,
+                      secret_access_key=S3_SECRET)
+    sent = []
+    store.client.meta.events.register("before-send.s3.PutObject", lambda request, **kw: sent.append(request))
+    data = bytes(range(256)) * 4096  # 1 MiB
+    source = tmp_path / "samples.npz"
+    source.write_bytes(data)
+    store.put_file("t/samples.npz", source)
+    store.put_bytes("t/summary.json", b'{"x": 1}')
+    expected = [base64.b64encode(zlib.crc32(body).to_bytes(4, "big")) for body in (data, b'{"x": 1}')]
+    assert [bytes(request.headers["x-amz-checksum-crc32"]) for request in sent] == expected
+    assert store.get_bytes("t/samples.npz") == data
 
 
 def test_presigned_urls_work_and_the_server_refuses_forged_and_expired_ones(seaweed):
