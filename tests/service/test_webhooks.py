@@ -377,6 +377,8 @@ def test_a_webhook_is_delivered_once_when_the_worker_that_ended_the_job_dies_bef
         worker.kill_group()  # its background retry dies with it
     finally:
         redis_server.start()
-    rescuer = workers("w-hook-rescuer")  # its watchdog finds the job still marked running, with a manifest
+    rescuer = workers("w-hook-rescuer")  # a watchdog finds the job still marked running, with a manifest
     assert_delivered_once(hclient, receiver, job_id, path)
-    assert f"job {job_id} ended while its end could not be recorded" in rescuer.log.read_text(errors="replace")
+    # Every worker on this Redis runs a watchdog (the session's too): whichever recovered the job says so.
+    logs = [log.read_text(errors="replace") for log in rescuer.log.parent.glob("*.log")]
+    assert any(f"job {job_id} ended while its end could not be recorded" in text for text in logs)
