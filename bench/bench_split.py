@@ -32,10 +32,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import signal
-import statistics
 import sys
 import tempfile
 import time
@@ -43,16 +41,15 @@ from contextlib import ExitStack
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-for path in (REPO, REPO / "tests" / "service"):
+for path in (REPO, REPO / "tests" / "service", REPO / "bench"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
 import httpx
 import numpy as np
 import service_stack as ss
+from bench_service import KEY, MESHES, TENANT, loadavg, med, say
 
-MESHES = Path(os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared" / "data" / "meshes"))
-TENANT, KEY = "tenant-a", "key-a"
 CONFIGS = {  # name: (worker processes, numba threads per process)
     "1 worker": (1, 1),
     "2 workers": (2, 1),
@@ -60,18 +57,6 @@ CONFIGS = {  # name: (worker processes, numba threads per process)
 }
 STAGES = ("fetching", "loading", "sampling", "distances", "statistics", "uploading")
 HELPER_PARTS = 'abstand_parts_measured_total{"by": "helper"}'
-
-
-def say(*args) -> None:
-    print(*args, file=sys.stderr, flush=True)
-
-
-def med(values) -> float:
-    return float(statistics.median(values))
-
-
-def loadavg() -> str:
-    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
 SPIN = "import time\nt = time.perf_counter()\nx = 0\nfor i in range(12_000_000):\n    x += i\n" \

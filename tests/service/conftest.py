@@ -92,3 +92,29 @@ def api_url(env, stack_dir, worker):
 def client(api_url):
     with tenant_client(api_url) as c:
         yield c
+
+
+@pytest.fixture()
+def live(redis_server):
+    """Redis itself, to watch the service's records, leases and metrics from a test."""
+    import redis as redis_py
+
+    return redis_py.Redis(port=redis_server.port, decode_responses=True)
+
+
+@pytest.fixture()
+def workers(queue_env, stack_dir):
+    """Start workers by name on the module's own queue (its ``queue_env`` fixture), one pool child each, with
+    optional environment overrides; every one is stopped after the test."""
+    started = []
+
+    def start(name, **env_overrides):
+        proc = worker_process(name, dict(queue_env, **env_overrides), stack_dir, concurrency=1).start()
+        started.append(proc)
+        wait_worker_ready(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.stop()
+

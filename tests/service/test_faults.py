@@ -15,22 +15,20 @@ import time
 
 import httpx
 import pytest
-import redis as redis_py
-from service_stack import (BUCKET, api_process, service_env, tenant_client, wait_for, wait_job, wait_worker_ready,
-                           worker_process)
+from service_stack import (BUCKET, api_process, service_env, tenant_client, wait_for, wait_job)
 
 LONG = {"sampling": {"count": 1_000_000}, "export": {"formats": []}}
 QUEUE = "abstand-faults"
 
 
 @pytest.fixture(scope="module")
-def fault_env(redis_server, proxy):
+def queue_env(redis_server, proxy):
     return service_env(redis_server.url, proxy.endpoint, ABSTAND_QUEUE=QUEUE)
 
 
 @pytest.fixture(scope="module")
-def fault_api(fault_env, stack_dir, stored_meshes):
-    proc, url = api_process(fault_env, stack_dir, name="fault-api")
+def fault_api(queue_env, stack_dir, stored_meshes):
+    proc, url = api_process(queue_env, stack_dir, name="fault-api")
     yield url
     proc.stop()
 
@@ -39,27 +37,6 @@ def fault_api(fault_env, stack_dir, stored_meshes):
 def fclient(fault_api):
     with tenant_client(fault_api) as c:
         yield c
-
-
-@pytest.fixture()
-def workers(fault_env, stack_dir):
-    """Start fault-test workers by name; all are stopped after the test."""
-    started = []
-
-    def start(name, **env_overrides):
-        proc = worker_process(name, dict(fault_env, **env_overrides), stack_dir, concurrency=1).start()
-        started.append(proc)
-        wait_worker_ready(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        proc.stop()
-
-
-@pytest.fixture()
-def live(redis_server):
-    return redis_py.Redis(port=redis_server.port, decode_responses=True)
 
 
 def submit_long(client, stored_meshes, overrides=LONG) -> str:

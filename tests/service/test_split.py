@@ -12,7 +12,6 @@ import time
 
 import numpy as np
 import pytest
-import redis as redis_py
 from service_stack import (BUCKET, api_process, service_env, tenant_client, wait_for, wait_job, wait_worker_ready,
                            worker_process)
 
@@ -53,11 +52,6 @@ def split_workers(split_env, stack_dir):
 def sclient(split_api, split_workers):
     with tenant_client(split_api) as c:
         yield c
-
-
-@pytest.fixture()
-def live(redis_server):
-    return redis_py.Redis(port=redis_server.port, decode_responses=True)
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,6 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import httpx
 import pytest
-import redis as redis_py
 from service_stack import (
     BUCKET,
     FAST,
@@ -31,8 +30,6 @@ from service_stack import (
     tenant_client,
     wait_for,
     wait_job,
-    wait_worker_ready,
-    worker_process,
 )
 
 from services.callbacks import check_callback_url
@@ -210,21 +207,21 @@ def test_attempts_the_broker_refused_are_published_once_it_takes_them_keeping_th
 
 
 @pytest.fixture(scope="module")
-def hook_env(redis_server, proxy):
+def queue_env(redis_server, proxy):
     return service_env(redis_server.url, proxy.endpoint, ABSTAND_QUEUE=QUEUE)
 
 
 @pytest.fixture(scope="module")
-def hook_api(hook_env, stack_dir, stored_meshes):
-    proc, url = api_process(hook_env, stack_dir, name="hook-api")
+def hook_api(queue_env, stack_dir, stored_meshes):
+    proc, url = api_process(queue_env, stack_dir, name="hook-api")
     yield url
     proc.stop()
 
 
 @pytest.fixture(scope="module")
-def strict_api(hook_env, stack_dir, stored_meshes):
+def strict_api(queue_env, stack_dir, stored_meshes):
     """An API with the default callback policy (no allow list)."""
-    proc, url = api_process(dict(hook_env, ABSTAND_CALLBACK_ALLOWED_NETWORKS=""), stack_dir, name="strict-api")
+    proc, url = api_process(dict(queue_env, ABSTAND_CALLBACK_ALLOWED_NETWORKS=""), stack_dir, name="strict-api")
     yield url
     proc.stop()
 
@@ -233,27 +230,6 @@ def strict_api(hook_env, stack_dir, stored_meshes):
 def hclient(hook_api):
     with tenant_client(hook_api) as c:
         yield c
-
-
-@pytest.fixture()
-def workers(hook_env, stack_dir):
-    """Start webhook-test workers by name (one pool child each); all are stopped after the test."""
-    started = []
-
-    def start(name, **env_overrides):
-        proc = worker_process(name, dict(hook_env, **env_overrides), stack_dir, concurrency=1).start()
-        started.append(proc)
-        wait_worker_ready(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        proc.stop()
-
-
-@pytest.fixture()
-def live(redis_server):
-    return redis_py.Redis(port=redis_server.port, decode_responses=True)
 
 
 def refused(client, stored_meshes, url: str, labels: dict) -> dict:
