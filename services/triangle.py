@@ -30,6 +30,16 @@ def box_distance2(box, i, o, px, py, pz):
     return d
 
 
+@njit(cache=True, inline="always")
+def _edge(e, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Start and end of edge ``e`` (0: ab, 1: bc, 2: ca) of the triangle abc."""
+    if e == 0:
+        return ax, ay, az, bx, by, bz
+    if e == 1:
+        return bx, by, bz, cx, cy, cz
+    return cx, cy, cz, ax, ay, az
+
+
 @njit(cache=True)
 def _closest_on_segments(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     # Fallback for a triangle of zero area (collinear or coincident corners): the closest point on its edges.
@@ -37,12 +47,7 @@ def _closest_on_segments(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     rx = ry = rz = 0.0
     feat = FACE
     for e in range(3):
-        if e == 0:
-            sx, sy, sz, tx, ty, tz = ax, ay, az, bx, by, bz
-        elif e == 1:
-            sx, sy, sz, tx, ty, tz = bx, by, bz, cx, cy, cz
-        else:
-            sx, sy, sz, tx, ty, tz = cx, cy, cz, ax, ay, az
+        sx, sy, sz, tx, ty, tz = _edge(e, ax, ay, az, bx, by, bz, cx, cy, cz)
         dx, dy, dz = tx - sx, ty - sy, tz - sz
         dd = dx * dx + dy * dy + dz * dz
         s = 0.0
@@ -185,12 +190,7 @@ def cone_closest_point(tri, t, px, py, pz, nx, ny, nz, cos_t, sin_t):
                         best = tt * tt
                         rx, ry, rz = xx, xy, xz
     for e in range(3):
-        if e == 0:
-            sx, sy, sz, tx, ty, tz = ax, ay, az, bx, by, bz
-        elif e == 1:
-            sx, sy, sz, tx, ty, tz = bx, by, bz, cx, cy, cz
-        else:
-            sx, sy, sz, tx, ty, tz = cx, cy, cz, ax, ay, az
+        sx, sy, sz, tx, ty, tz = _edge(e, ax, ay, az, bx, by, bz, cx, cy, cz)
         dx, dy, dz = tx - sx, ty - sy, tz - sz
         wx, wy, wz = sx - px, sy - py, sz - pz
         a0 = wx * nx + wy * ny + wz * nz
