@@ -102,6 +102,21 @@ def live(redis_server):
     return redis_py.Redis(port=redis_server.port, decode_responses=True)
 
 
+@pytest.fixture(scope="module")
+def queue_api(queue_env, stack_dir, stored_meshes):
+    """An API on the module's own queue (its ``queue_env`` fixture): its URL."""
+    proc, url = api_process(queue_env, stack_dir, name=f"{queue_env['ABSTAND_QUEUE']}-api")
+    yield url
+    proc.stop()
+
+
+@pytest.fixture()
+def queue_client(queue_api):
+    """An HTTP client of the module's API, as tenant-a."""
+    with tenant_client(queue_api) as c:
+        yield c
+
+
 @pytest.fixture()
 def workers(queue_env, stack_dir):
     """Start workers by name on the module's own queue (its ``queue_env`` fixture), one pool child each, with

@@ -15,7 +15,7 @@ import time
 
 import httpx
 import pytest
-from service_stack import (BUCKET, api_process, service_env, tenant_client, wait_for, wait_job)
+from service_stack import (BUCKET, service_env, wait_for, wait_job)
 
 LONG = {"sampling": {"count": 1_000_000}, "export": {"formats": []}}
 QUEUE = "abstand-faults"
@@ -24,19 +24,6 @@ QUEUE = "abstand-faults"
 @pytest.fixture(scope="module")
 def queue_env(redis_server, proxy):
     return service_env(redis_server.url, proxy.endpoint, ABSTAND_QUEUE=QUEUE)
-
-
-@pytest.fixture(scope="module")
-def fault_api(queue_env, stack_dir, stored_meshes):
-    proc, url = api_process(queue_env, stack_dir, name="fault-api")
-    yield url
-    proc.stop()
-
-
-@pytest.fixture()
-def fclient(fault_api):
-    with tenant_client(fault_api) as c:
-        yield c
 
 
 def submit_long(client, stored_meshes, overrides=LONG) -> str:
@@ -94,89 +81,89 @@ def assert_finished_once(client, s3, live, job_id, expected, starts):
 
 
 def test_a_killed_pool_child_gives_the_job_to_another_child_and_it_finishes_once(
-        fclient, workers, live, stored_meshes, s3, expected_long):
+        queue_client, workers, live, stored_meshes, s3, expected_long):
     worker = workers("w-child")
-    job_id = submit_long(fclient, stored_meshes)
+    job_id = submit_long(queue_client, stored_meshes)
     record = wait_running(live, job_id, stages=("loading", "sampling", "distances"))
     os.kill(pid_of(record), signal.SIGKILL)
     killed = time.monotonic()
-    wait_job(fclient, job_id, timeout=60)
+    wait_job(queue_client, job_id, timeout=60)
     assert time.monotonic() - killed < 60
-    assert_finished_once(fclient, s3, live, job_id, expected_long, starts=2)
+    assert_finished_once(queue_client, s3, live, job_id, expected_long, starts=2)
     assert ran_under(live, job_id, worker)  # a fresh child of the same worker
 
 
 def test_a_worker_killed_whole_is_noticed_and_its_job_rerun_by_another_within_a_minute(
-        fclient, workers, live, stored_meshes, s3, expected_long):
+        queue_client, workers, live, stored_meshes, s3, expected_long):
     first = workers("w-first")
-    job_id = submit_long(fclient, stored_meshes)
+    job_id = submit_long(queue_client, stored_meshes)
     wait_running(live, job_id, stages=("loading", "sampling", "distances"))
     first.kill_group()  # the worker and its pool children at once, as a host crash
     killed = time.monotonic()
     second = workers("w-second")
-    wait_job(fclient, job_id, timeout=90)
+    wait_job(queue_client, job_id, timeout=90)
     assert time.monotonic() - killed < 60
-    assert_finished_once(fclient, s3, live, job_id, expected_long, starts=2)
+    assert_finished_once(queue_client, s3, live, job_id, expected_long, starts=2)
     assert ran_under(live, job_id, second)
 
 
-def test_a_job_that_kills_its_worker_three_times_fails_with_that_reason(fclient, workers, live, stored_meshes):
+def test_a_job_that_kills_its_worker_three_times_fails_with_that_reason(queue_client, workers, live, stored_meshes):
     workers("w-doomed")
-    job_id = submit_long(fclient, stored_meshes)
+    job_id = submit_long(queue_client, stored_meshes)
     for attempt in (1, 2, 3):
         os.kill(pid_of(wait_running(live, job_id, attempt=attempt)), signal.SIGKILL)
-    final = wait_job(fclient, job_id, timeout=60)[-1]
+    final = wait_job(queue_client, job_id, timeout=60)[-1]
     assert final["state"] == "failed"
     assert final["error"]["type"] == "worker-lost"
     assert "died 3 times" in final["error"]["detail"]
     assert int(live.get(f"abstand:starts:{job_id}")) == 4  # the fourth start gave up at once
 
 
-def test_a_job_over_its_time_limit_fails_with_the_reason(fclient, workers, stored_meshes):
+def test_a_job_over_its_time_limit_fails_with_the_reason(queue_client, workers, stored_meshes):
     workers("w-hurried", ABSTAND_SOFT_TIME_LIMIT="1", ABSTAND_HARD_TIME_LIMIT="5")
-    final = wait_job(fclient, submit_long(fclient, stored_meshes), timeout=60)[-1]
+    final = wait_job(queue_client, submit_long(queue_client, stored_meshes), timeout=60)[-1]
     assert final["state"] == "failed"
     assert final["error"]["type"] == "time-limit"
     assert "1 s" in final["error"]["detail"]
 
 
 def test_stopping_redis_gives_503_on_submit_keeps_serving_finished_jobs_and_queued_work_goes_on(
-        fclient, workers, redis_server, stored_meshes, fault_api):
+        queue_client, workers, redis_server, stored_meshes, queue_api):
     fast = {"sampling": {"count": 20000}, "export": {"formats": []}}
     worker = workers("w-before")
-    finished = wait_job(fclient, submit_long(fclient, stored_meshes, fast))[-1]
+    finished = wait_job(queue_client, submit_long(queue_client, stored_meshes, fast))[-1]
     assert finished["state"] == "succeeded"
     worker.stop()
-    queued = submit_long(fclient, stored_meshes, fast)  # no worker consumes the queue now
+    queued = submit_long(queue_client, stored_meshes, fast)  # no worker consumes the queue now
     redis_server.stop()
     try:
-        refused = fclient.post("/v1/jobs", json={"reference": stored_meshes["fandisk.obj"],
+        refused = queue_client.post("/v1/jobs", json={"reference": stored_meshes["fandisk.obj"],
                                                  "actual": stored_meshes["fandisk-20pct.obj"]})
         assert refused.status_code == 503
         assert refused.json()["type"] == "/problems/broker-unavailable"
-        served = fclient.get(f"/v1/jobs/{finished['id']}")
+        served = queue_client.get(f"/v1/jobs/{finished['id']}")
         assert served.status_code == 200 and served.json()["summary"] == finished["summary"]
-        assert fclient.get(f"/v1/jobs/{queued}").status_code == 503  # unknown until Redis is back
-        assert httpx.get(f"{fault_api}/readyz").status_code == 503
-        metrics = fclient.get("/metrics")
+        assert queue_client.get(f"/v1/jobs/{queued}").status_code == 503  # unknown until Redis is back
+        assert httpx.get(f"{queue_api}/readyz").status_code == 503
+        metrics = queue_client.get("/metrics")
         assert metrics.status_code == 503 and metrics.json()["type"] == "/problems/broker-unavailable"
-        listing = fclient.get("/v1/jobs", params={"created_after": finished["created_at"]})
+        listing = queue_client.get("/v1/jobs", params={"created_after": finished["created_at"]})
         assert listing.status_code == 200  # finished jobs are listed from their manifests alone
         assert [(j["id"], j["state"]) for j in listing.json()["jobs"]] == [(finished["id"], "succeeded")]
     finally:
         redis_server.start()
-    listing = fclient.get("/v1/jobs", params={"created_after": finished["created_at"]}).json()["jobs"]
+    listing = queue_client.get("/v1/jobs", params={"created_after": finished["created_at"]}).json()["jobs"]
     assert [(j["id"], j["state"]) for j in listing] == [(finished["id"], "succeeded"), (queued, "queued")]
     workers("w-after")
-    final = wait_job(fclient, queued, timeout=60)[-1]
+    final = wait_job(queue_client, queued, timeout=60)[-1]
     assert final["state"] == "succeeded", final["error"]
     assert final["summary"]["directions"]["actual_to_reference"] == \
         finished["summary"]["directions"]["actual_to_reference"]
 
 
-def test_storage_errors_on_upload_are_retried(fclient, workers, live, proxy, stored_meshes, s3):
+def test_storage_errors_on_upload_are_retried(queue_client, workers, live, proxy, stored_meshes, s3):
     workers("w-flaky")
-    job_id = submit_long(fclient, stored_meshes)
+    job_id = submit_long(queue_client, stored_meshes)
     wait_running(live, job_id, stages=("distances",))
     dropped = proxy.dropped
     proxy.break_()
@@ -184,7 +171,7 @@ def test_storage_errors_on_upload_are_retried(fclient, workers, live, proxy, sto
         wait_for(lambda: proxy.dropped > dropped, 30, "an upload attempt", 0.01)
     finally:
         proxy.broken = False
-    final = wait_job(fclient, job_id, timeout=60)[-1]
+    final = wait_job(queue_client, job_id, timeout=60)[-1]
     assert final["state"] == "succeeded", final["error"]
     manifest = json.loads(s3.get_object(Bucket=BUCKET, Key=f"svc/tenant-a/jobs/{job_id}/manifest.json")["Body"].read())
     assert manifest["storage_retries"] >= 1
@@ -192,16 +179,16 @@ def test_storage_errors_on_upload_are_retried(fclient, workers, live, proxy, sto
     assert summary == final["summary"]
 
 
-def test_storage_errors_that_persist_fail_the_job_clearly(fclient, workers, live, proxy, stored_meshes):
+def test_storage_errors_that_persist_fail_the_job_clearly(queue_client, workers, live, proxy, stored_meshes):
     workers("w-cut-off")
-    job_id = submit_long(fclient, stored_meshes)
+    job_id = submit_long(queue_client, stored_meshes)
     wait_running(live, job_id, stages=("distances",))
     proxy.break_()
     try:
         wait_for(lambda: live.hget(f"abstand:job:{job_id}", "state") == "failed", 60, "the job to fail", 0.05)
     finally:
         proxy.broken = False
-    final = wait_job(fclient, job_id)[-1]
+    final = wait_job(queue_client, job_id)[-1]
     assert final["state"] == "failed"
     assert final["error"]["type"] == "storage-unavailable"
     assert "failed 3 times in a row" in final["error"]["detail"]

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from service_stack import (BUCKET, api_process, service_env, tenant_client, wait_for, wait_job, wait_worker_ready,
+from service_stack import (BUCKET, service_env, wait_for, wait_job, wait_worker_ready,
                            worker_process)
 
 from services import presets
@@ -27,31 +27,19 @@ HELPER_PARTS = 'abstand_parts_measured_total{"by": "helper"}'
 
 
 @pytest.fixture(scope="module")
-def split_env(redis_server, proxy):
+def queue_env(redis_server, proxy):
     return service_env(redis_server.url, proxy.endpoint, **SPLIT)
 
 
-@pytest.fixture(scope="module")
-def split_api(split_env, stack_dir, stored_meshes):
-    proc, url = api_process(split_env, stack_dir, name="split-api")
-    yield url
-    proc.stop()
-
-
-@pytest.fixture(scope="module")
-def split_workers(split_env, stack_dir):
-    procs = [worker_process(f"split-{i}", split_env, stack_dir, concurrency=1).start() for i in (1, 2)]
+@pytest.fixture(scope="module", autouse=True)
+def split_workers(queue_env, stack_dir):
+    """Two single-threaded workers on the module's queue, up for every test here."""
+    procs = [worker_process(f"split-{i}", queue_env, stack_dir, concurrency=1).start() for i in (1, 2)]
     for proc in procs:
         wait_worker_ready(proc)
     yield procs
     for proc in procs:
         proc.stop()
-
-
-@pytest.fixture()
-def sclient(split_api, split_workers):
-    with tenant_client(split_api) as c:
-        yield c
 
 
 @pytest.fixture(scope="module")
@@ -89,21 +77,21 @@ def assert_same_as_unsplit(client, s3, job_id, unsplit):
         "KeyCount"), 10, "the parts deleted")
 
 
-def test_a_large_job_is_shared_between_two_workers_and_merged_bit_for_bit(sclient, live, stored_meshes, s3,
+def test_a_large_job_is_shared_between_two_workers_and_merged_bit_for_bit(queue_client, live, stored_meshes, s3,
                                                                           unsplit):
     before = helper_parts(live)
-    job_id = submit_large(sclient, stored_meshes)
-    snapshots = wait_job(sclient, job_id, timeout=120)
-    assert_same_as_unsplit(sclient, s3, job_id, unsplit)
+    job_id = submit_large(queue_client, stored_meshes)
+    snapshots = wait_job(queue_client, job_id, timeout=120)
+    assert_same_as_unsplit(queue_client, s3, job_id, unsplit)
     helped = helper_parts(live) - before
     assert 1 <= helped < 16  # 16 parts of 65,536 rows: some were measured by the other worker, not all
     fractions = [s["progress"]["fraction"] for s in snapshots if (s.get("progress") or {}).get("stage") == "distances"]
     assert fractions == sorted(fractions)
 
 
-def test_a_helper_killed_mid_part_loses_nothing_its_part_is_measured_again(sclient, live, stored_meshes, s3,
+def test_a_helper_killed_mid_part_loses_nothing_its_part_is_measured_again(queue_client, live, stored_meshes, s3,
                                                                            unsplit, split_workers):
-    job_id = submit_large(sclient, stored_meshes)
+    job_id = submit_large(queue_client, stored_meshes)
 
     def helper_lease():
         for key in live.scan_iter(f"abstand:lease:{job_id}.*"):
@@ -118,23 +106,23 @@ def test_a_helper_killed_mid_part_loses_nothing_its_part_is_measured_again(sclie
     helper_worker = next(w for w in split_workers if w.proc.pid != _parent_of(job_worker_child))
     helper_worker.kill_group()  # the helper's worker and its child, mid-part
     killed = time.monotonic()
-    wait_job(sclient, job_id, timeout=120)
+    wait_job(queue_client, job_id, timeout=120)
     assert time.monotonic() - killed < 60
-    assert_same_as_unsplit(sclient, s3, job_id, unsplit)
+    assert_same_as_unsplit(queue_client, s3, job_id, unsplit)
     restart(helper_worker)
 
 
 def test_the_jobs_worker_killed_mid_job_loses_nothing_the_job_is_rerun_with_the_stored_parts(
-        sclient, live, stored_meshes, s3, unsplit, split_workers):
-    job_id = submit_large(sclient, stored_meshes)
+        queue_client, live, stored_meshes, s3, unsplit, split_workers):
+    job_id = submit_large(queue_client, stored_meshes)
     record = wait_for(lambda: live.hgetall(f"abstand:job:{job_id}") if any(
         live.scan_iter(f"abstand:parts-done:{job_id}.*")) else None, 60, "a part done", 0.01)
     job_worker = next(w for w in split_workers if w.proc.pid == _parent_of(int(record["worker"].split(":")[1])))
     stored_before = _stored_parts(s3, job_id)
     job_worker.kill_group()  # mid-distances, with parts in the store that the rerun can use
-    final = wait_job(sclient, job_id, timeout=120)[-1]
+    final = wait_job(queue_client, job_id, timeout=120)[-1]
     assert final["attempts"] == 2
-    assert_same_as_unsplit(sclient, s3, job_id, unsplit)
+    assert_same_as_unsplit(queue_client, s3, job_id, unsplit)
     assert stored_before <= 16
     restart(job_worker)
 

@@ -212,24 +212,11 @@ def queue_env(redis_server, proxy):
 
 
 @pytest.fixture(scope="module")
-def hook_api(queue_env, stack_dir, stored_meshes):
-    proc, url = api_process(queue_env, stack_dir, name="hook-api")
-    yield url
-    proc.stop()
-
-
-@pytest.fixture(scope="module")
 def strict_api(queue_env, stack_dir, stored_meshes):
     """An API with the default callback policy (no allow list)."""
     proc, url = api_process(dict(queue_env, ABSTAND_CALLBACK_ALLOWED_NETWORKS=""), stack_dir, name="strict-api")
     yield url
     proc.stop()
-
-
-@pytest.fixture()
-def hclient(hook_api):
-    with tenant_client(hook_api) as c:
-        yield c
 
 
 def refused(client, stored_meshes, url: str, labels: dict) -> dict:
@@ -242,21 +229,21 @@ def refused(client, stored_meshes, url: str, labels: dict) -> dict:
 
 
 def test_a_callback_to_the_cloud_metadata_address_is_refused_at_submit_and_nothing_is_queued(
-        hclient, stored_meshes, live):
+        queue_client, stored_meshes, live):
     labels = {"probe": uuid.uuid4().hex}
     depth = live.llen(QUEUE)
     for url in ("http://169.254.169.254/latest/meta-data/iam/", "http://[::ffff:169.254.169.254]/"):
-        problem = refused(hclient, stored_meshes, url, labels)
+        problem = refused(queue_client, stored_meshes, url, labels)
         assert "169.254.169.254" in problem["detail"] and "link-local" in problem["detail"]
-    assert hclient.get("/v1/jobs", params={"label.probe": labels["probe"]}).json()["jobs"] == []
+    assert queue_client.get("/v1/jobs", params={"label.probe": labels["probe"]}).json()["jobs"] == []
     assert live.llen(QUEUE) == depth
 
 
-def test_the_allow_list_lets_exactly_its_networks_through(hclient, stored_meshes):
+def test_the_allow_list_lets_exactly_its_networks_through(queue_client, stored_meshes):
     # The tests' stack allows 127.0.0.1/32 (the receivers' address), not the rest of loopback.
-    problem = refused(hclient, stored_meshes, "http://127.0.0.2:6379/", {})
+    problem = refused(queue_client, stored_meshes, "http://127.0.0.2:6379/", {})
     assert "127.0.0.2" in problem["detail"] and "loopback" in problem["detail"]
-    accepted = hclient.post("/v1/jobs", json={"reference": "tenant-a/meshes/none.obj", "actual": "x",
+    accepted = queue_client.post("/v1/jobs", json={"reference": "tenant-a/meshes/none.obj", "actual": "x",
                                               "callback_url": "http://127.0.0.1:9/hook"})
     assert accepted.json()["type"] == "/problems/input-not-found"  # past the callback check, stopped later
 
@@ -277,13 +264,13 @@ def webhook_settled(client, job_id):
 
 
 def test_a_delivery_checks_the_policy_again_and_records_a_refusal_without_retrying(
-        hclient, workers, stored_meshes, receiver):
+        queue_client, workers, stored_meshes, receiver):
     workers("w-hook-strict", ABSTAND_CALLBACK_ALLOWED_NETWORKS="")  # the API allowed it; the worker does not
     path = f"/refused/{uuid.uuid4().hex}"
-    job = submit(hclient, stored_meshes["fandisk.obj"], stored_meshes["fandisk-20pct.obj"], FAST,
+    job = submit(queue_client, stored_meshes["fandisk.obj"], stored_meshes["fandisk-20pct.obj"], FAST,
                  callback_url=receiver.url + path)
-    assert wait_job(hclient, job["id"])[-1]["state"] == "succeeded"
-    webhook = wait_for(lambda: webhook_settled(hclient, job["id"]), 30, "the webhook to settle")
+    assert wait_job(queue_client, job["id"])[-1]["state"] == "succeeded"
+    webhook = wait_for(lambda: webhook_settled(queue_client, job["id"]), 30, "the webhook to settle")
     assert webhook["state"] == "failed"
     (attempt,) = webhook["attempts"]
     assert attempt["status_code"] is None and attempt["error"].startswith("refused: ")
@@ -299,9 +286,9 @@ def wait_running(live, job_id, stage: str, timeout=60):
     wait_for(check, timeout, f"job {job_id} in {stage}", 0.02)
 
 
-def end_job_while_redis_is_down(hclient, stored_meshes, receiver, live, redis_server, s3, worker, path) -> str:
+def end_job_while_redis_is_down(queue_client, stored_meshes, receiver, live, redis_server, s3, worker, path) -> str:
     """Submit a long job, stop Redis while it measures; return once it ended and its webhook was not queued."""
-    job_id = submit(hclient, stored_meshes["stanford-bunny.obj"], stored_meshes["bunny-10pct.obj"], LONG,
+    job_id = submit(queue_client, stored_meshes["stanford-bunny.obj"], stored_meshes["bunny-10pct.obj"], LONG,
                     callback_url=receiver.url + path)["id"]
     wait_running(live, job_id, "distances")
     redis_server.stop()
@@ -315,11 +302,11 @@ def end_job_while_redis_is_down(hclient, stored_meshes, receiver, live, redis_se
     return job_id
 
 
-def assert_delivered_once(hclient, receiver, job_id, path):
+def assert_delivered_once(queue_client, receiver, job_id, path):
     (delivery,) = wait_for(lambda: receiver.requests(path), 60, "the webhook after Redis came back")
     # Only the watchdog's recovery of the job sets its live state (the worker could not); it may queue the
     # webhook a second time, and that copy must not reach the receiver.
-    final = wait_for(lambda: (s := hclient.get(f"/v1/jobs/{job_id}").json())["state"] == "succeeded" and s, 30,
+    final = wait_for(lambda: (s := queue_client.get(f"/v1/jobs/{job_id}").json())["state"] == "succeeded" and s, 30,
                      "the watchdog to recover the job")
     time.sleep(2)
     assert len(receiver.requests(path)) == 1
@@ -332,29 +319,29 @@ def assert_delivered_once(hclient, receiver, job_id, path):
 
 
 def test_a_webhook_is_delivered_once_when_redis_is_down_as_the_job_ends(
-        hclient, workers, stored_meshes, receiver, live, redis_server, s3):
+        queue_client, workers, stored_meshes, receiver, live, redis_server, s3):
     worker = workers("w-hook-outage")
     path = f"/outage/{uuid.uuid4().hex}"
     try:
-        job_id = end_job_while_redis_is_down(hclient, stored_meshes, receiver, live, redis_server, s3, worker, path)
+        job_id = end_job_while_redis_is_down(queue_client, stored_meshes, receiver, live, redis_server, s3, worker, path)
         time.sleep(2)  # down a while longer: the worker keeps trying in the background
     finally:
         redis_server.start()
-    assert_delivered_once(hclient, receiver, job_id, path)
+    assert_delivered_once(queue_client, receiver, job_id, path)
     assert f"job {job_id}: webhook attempt 1 queued after all" in worker.log.read_text(errors="replace")
 
 
 def test_a_webhook_is_delivered_once_when_the_worker_that_ended_the_job_dies_before_redis_is_back(
-        hclient, workers, stored_meshes, receiver, live, redis_server, s3):
+        queue_client, workers, stored_meshes, receiver, live, redis_server, s3):
     worker = workers("w-hook-doomed")
     path = f"/doomed/{uuid.uuid4().hex}"
     try:
-        job_id = end_job_while_redis_is_down(hclient, stored_meshes, receiver, live, redis_server, s3, worker, path)
+        job_id = end_job_while_redis_is_down(queue_client, stored_meshes, receiver, live, redis_server, s3, worker, path)
         worker.kill_group()  # its background retry dies with it
     finally:
         redis_server.start()
     rescuer = workers("w-hook-rescuer")  # a watchdog finds the job still marked running, with a manifest
-    assert_delivered_once(hclient, receiver, job_id, path)
+    assert_delivered_once(queue_client, receiver, job_id, path)
     # Every worker on this Redis runs a watchdog (the session's too): whichever recovered the job says so.
     logs = [log.read_text(errors="replace") for log in rescuer.log.parent.glob("*.log")]
     assert any(f"job {job_id} ended while its end could not be recorded" in text for text in logs)
