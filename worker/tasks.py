@@ -188,21 +188,21 @@ def _run(runtime, job: dict, owner: str, starts: int, started: float) -> str:
                  progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
         webhooks.job_ended(runtime, manifest, job.get("queue"))
         return "succeeded"
-    except SoftTimeLimitExceeded:
-        fail(runtime, job, "time-limit", timed_out, attempts=starts)
-    except AbstandInputError as exc:
-        if reporter.expired() or _from_time_limit(exc):  # a parser's broad except turned the signal into a "bad file"
-            fail(runtime, job, "time-limit", timed_out, attempts=starts)
-        else:
-            fail(runtime, job, "invalid-input", str(exc), attempts=starts)
-    except StorageError as exc:
-        fail(runtime, job, "storage-unavailable",
-             f"object storage failed {settings.storage_attempts} times in a row: {exc}", attempts=starts)
     except JobCancelled:
         fail(runtime, job, "cancelled", "cancelled on request", state="cancelled", attempts=starts)
-    except Exception as exc:  # a bug of ours: fail the job with the reason rather than redeliver it forever
-        log.exception("job %s failed unexpectedly", job_id)
-        fail(runtime, job, "internal-error", f"internal error: {type(exc).__name__}: {exc}", attempts=starts)
+    except Exception as exc:
+        if reporter.expired() or _from_time_limit(exc):
+            # Celery's signal may surface as another error: a parser's broad except makes it a "bad file",
+            # a compiled kernel interrupted by it returns a SystemError caused by it.
+            fail(runtime, job, "time-limit", timed_out, attempts=starts)
+        elif isinstance(exc, AbstandInputError):
+            fail(runtime, job, "invalid-input", str(exc), attempts=starts)
+        elif isinstance(exc, StorageError):
+            fail(runtime, job, "storage-unavailable",
+                 f"object storage failed {settings.storage_attempts} times in a row: {exc}", attempts=starts)
+        else:  # a bug of ours: fail the job with the reason rather than redeliver it forever
+            log.exception("job %s failed unexpectedly", job_id)
+            fail(runtime, job, "internal-error", f"internal error: {type(exc).__name__}: {exc}", attempts=starts)
     finally:
         heartbeat.stopped.set()
         _quietly(live.mark_running, job_id, False)

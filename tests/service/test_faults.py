@@ -123,8 +123,31 @@ def test_a_job_over_its_time_limit_fails_with_the_reason(queue_client, workers, 
     workers("w-hurried", ABSTAND_SOFT_TIME_LIMIT="1", ABSTAND_HARD_TIME_LIMIT="5")
     final = wait_job(queue_client, submit_long(queue_client, stored_meshes), timeout=60)[-1]
     assert final["state"] == "failed"
-    assert final["error"]["type"] == "time-limit"
+    assert final["error"]["type"] == "time-limit", final["error"]
     assert "1 s" in final["error"]["detail"]
+
+
+def test_the_time_limit_is_recognised_when_a_library_turns_it_into_its_own_error():
+    from celery.exceptions import SoftTimeLimitExceeded
+    from worker.tasks import _from_time_limit
+
+    def interrupted_kernel():  # CPython's SystemError for a compiled function interrupted by the signal
+        try:
+            raise SoftTimeLimitExceeded()
+        except SoftTimeLimitExceeded as signal_raised:
+            raise SystemError("CPUDispatcher(_build) returned a result with an exception set") from signal_raised
+
+    def broad_parser():  # a parser that catches everything and reports a bad file
+        try:
+            raise SoftTimeLimitExceeded()
+        except Exception:
+            raise ValueError("could not parse the file") from None
+
+    for library in (interrupted_kernel, broad_parser):
+        with pytest.raises(Exception) as caught:
+            library()
+        assert _from_time_limit(caught.value)
+    assert not _from_time_limit(SystemError("a real bug"))
 
 
 def test_stopping_redis_gives_503_on_submit_keeps_serving_finished_jobs_and_queued_work_goes_on(
