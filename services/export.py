@@ -6,6 +6,7 @@ the OBJ, GLB and preview carry the legend inside themselves as well.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from .export_modern import write_glb, write_ply
@@ -23,8 +24,11 @@ LEGEND, CAPTIONS = "legend.png", "legend_captions.png"
 
 
 def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference: Surface, actual: Surface,
-                  results: dict[str, DirectionResult]) -> list[dict]:
+                  results: dict[str, DirectionResult], on_artifact: Callable[[Path], None] | None = None
+                  ) -> list[dict]:
     """Write the formats in ``preset.export.formats``; record what was written in ``summary["picture"]``.
+
+    ``on_artifact`` is called with each file as soon as it is complete (the job service uploads it then).
 
     Returns
     -------
@@ -36,21 +40,28 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
         return []
     picture = plan_picture(summary, preset, reference, actual, results)
     written: list[Path] = []
+
+    def wrote(*paths: Path) -> None:
+        written.extend(paths)
+        for path in paths:
+            if on_artifact is not None:
+                on_artifact(path)
+
     excluded_label = "excluded / context" if picture.any_excluded else "context"
     has_single = picture.any_excluded or any(not p.coloured for p in picture.parts)
     write_legend_png(out_dir / LEGEND, picture.scale, picture.text,
                      (picture.single, excluded_label) if has_single else None)
-    written.append(out_dir / LEGEND)
+    wrote(out_dir / LEGEND)
     legend = legend_quads(picture.scale, picture.bounds, with_swatch=picture.any_excluded)
     if "obj" in formats or "glb" in formats:
         write_caption_texture(out_dir / CAPTIONS, picture.scale, picture.text,
                               "excluded" if picture.any_excluded else None)
-        written.append(out_dir / CAPTIONS)
+        wrote(out_dir / CAPTIONS)
     info = picture.info
     if "obj" in formats:
         if info["obj"]["fits"]:
             info["obj"].update(write_obj(out_dir, picture, legend, CAPTIONS, info["obj"]["transparency"]))
-            written += [out_dir / "scene.obj", out_dir / "scene.mtl"]
+            wrote(out_dir / "scene.obj", out_dir / "scene.mtl")
         else:
             info["obj"]["skipped"] = True
             summary.setdefault("warnings", []).append("OBJ not written: " + "; ".join(info["obj"]["reasons"]))
@@ -59,16 +70,16 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
         for part in picture.parts:
             if part.coloured:
                 info["ply"][part.role] = write_ply(out_dir / f"{part.role}.ply", picture, part, LEGEND)
-                written.append(out_dir / f"{part.role}.ply")
+                wrote(out_dir / f"{part.role}.ply")
     if "glb" in formats:
         info["glb"] = write_glb(out_dir / "scene.glb", picture, legend, out_dir / CAPTIONS, LEGEND)
-        written.append(out_dir / "scene.glb")
+        wrote(out_dir / "scene.glb")
     if "png" in formats:
         write_preview(out_dir / "preview.png", picture, _title(summary, preset))
-        written.append(out_dir / "preview.png")
+        wrote(out_dir / "preview.png")
     if "histogram" in formats:
-        written += write_histograms(out_dir / "histogram", summary, picture, info["glyphs"]["directions"]
-                                    or list(results))
+        wrote(*write_histograms(out_dir / "histogram", summary, picture, info["glyphs"]["directions"]
+                                or list(results)))
     if info["glyphs"]["written"] < info["glyphs"]["requested_per_direction"] * len(info["glyphs"]["directions"]):
         summary.setdefault("warnings", []).append("fewer glyphs than asked: " + "; ".join(info["glyphs"]["reasons"]))
     info["legend"] = LEGEND

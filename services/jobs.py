@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -23,7 +24,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from . import presets
 from .errors import AbstandInputError
-from .storage import Storage, StorageError, check_key, content_type
+from .storage import Storage, StorageError, check_key
+from .uploads import Uploads
 
 log = logging.getLogger("abstand.jobs")
 MANIFEST_VERSION = 1
@@ -154,6 +156,7 @@ class Retrying:
     def __init__(self, attempts: int = 4, backoff: float = 1.0, sleep: Callable[[float], None] = time.sleep):
         self.attempts, self.backoff, self.sleep = attempts, backoff, sleep
         self.retries = 0
+        self._counting = threading.Lock()  # uploads retry from several threads
 
     def __call__(self, fn, *args):
         for attempt in range(self.attempts):
@@ -162,7 +165,8 @@ class Retrying:
             except StorageError as exc:
                 if attempt == self.attempts - 1:
                     raise
-                self.retries += 1
+                with self._counting:
+                    self.retries += 1
                 delay = self.backoff * 2**attempt
                 log.warning("%s; retrying in %.1f s (try %d of %d)", exc, delay, attempt + 2, self.attempts)
                 self.sleep(delay)
@@ -207,22 +211,18 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         inputs = fetch_inputs(job, store, Path(tmp), retry, report)
         timings["fetching"] = time.perf_counter() - clock
         out_dir = Path(tmp, "out")
-        with inputs.naming_stored_objects():
-            summary = run_comparison(inputs.local["reference"], inputs.local["actual"], preset, out_dir, report,
-                                     max_bytes=max_input_bytes, measure=measure or measure_here)
-        for side, key in inputs.keys.items():  # name the stored object, not the worker's temporary copy
-            summary["inputs"][side]["path"] = f"{store.url}/{key}"
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
-
-        clock_upload = time.perf_counter()
-        files = sorted(p for p in out_dir.rglob("*") if p.is_file())
-        artifacts = []
-        for i, path in enumerate(files):
-            name = path.relative_to(out_dir).as_posix()
-            size = retry(store.put_file, artifact_key(tenant, job_id, name), path)
-            artifacts.append({"name": name, "size": size, "content_type": content_type(name)})
-            report("uploading", (i + 1) / len(files))
-        timings["uploading"] = time.perf_counter() - clock_upload
+        with Uploads(store, out_dir, lambda name: artifact_key(tenant, job_id, name), retry) as uploads:
+            with inputs.naming_stored_objects():
+                summary = run_comparison(inputs.local["reference"], inputs.local["actual"], preset, out_dir,
+                                         report, max_bytes=max_input_bytes, measure=measure or measure_here,
+                                         on_artifact=uploads.add)
+            for side, key in inputs.keys.items():  # name the stored object, not the worker's temporary copy
+                summary["inputs"][side]["path"] = f"{store.url}/{key}"
+            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+            clock_upload = time.perf_counter()
+            artifacts = uploads.finish(lambda fraction: report("uploading", fraction))
+            # what was left to upload once the comparison had finished (the rest went while it ran)
+            timings["uploading"] = time.perf_counter() - clock_upload
     timings.update({k: v for k, v in summary.get("timings", {}).items() if k != "total"})
     timings["total"] = time.perf_counter() - clock
     manifest = build_manifest(job, "succeeded", started_at=started, preset=preset.model_dump(mode="json"),

@@ -196,6 +196,7 @@ def run_comparison(
     max_bytes: int | None = None,
     max_elements: int | None = None,
     measure: Measure = measure_here,
+    on_artifact: Callable[[Path], None] | None = None,
 ) -> dict:
     """Compare ``actual`` against ``reference`` as ``preset`` says and write the results to ``out_dir``.
 
@@ -217,6 +218,9 @@ def run_comparison(
         Refuse inputs over these sizes (``MeshError``).
     measure : callable(comparison, progress) -> {direction: DistanceResult}
         Who measures the parts: this process (default), or the job service's workers together.
+    on_artifact : callable(path), optional
+        Called with each artifact file as soon as it is complete and will not change (all but
+        ``summary.json``): the job service uploads the per-sample arrays while the exports are drawn.
     """
     report = progress or _no_progress
     out_dir = Path(out_dir)
@@ -248,14 +252,19 @@ def run_comparison(
     timings["statistics"] = time.perf_counter() - clock
     report("statistics", 1.0)
 
-    artifacts = [_write_samples(out_dir, result) for result in results.values()] if preset.export.samples else []
+    done = on_artifact or (lambda path: None)
+    artifacts = []
+    for result in results.values() if preset.export.samples else ():
+        artifacts.append(_write_samples(out_dir, result))
+        done(out_dir / artifacts[-1]["name"])
     if preset.export.formats:
         from .export import write_exports  # imported when needed: matplotlib is slow to import
 
         clock = time.perf_counter()
         report("exporting", 0.0)
         surfaces = comparison.surfaces
-        artifacts += write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], results)
+        artifacts += write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], results,
+                                   on_artifact=done)
         timings["exporting"] = time.perf_counter() - clock
         report("exporting", 1.0)
     timings["total"] = time.perf_counter() - started

@@ -1,7 +1,7 @@
 """Pictures without a GPU or display: the histogram (PNG + SVG) and a rendered preview with its legend.
 
-The preview is a painter's-algorithm render (faces sorted back to front, drawn by Pillow with alpha
-blending, supersampled), so it needs neither OpenGL nor a display.
+The preview is rendered in software (``raster.py``: depth buffer for opaque faces, translucent ones blended
+back to front, supersampled), so it needs neither OpenGL nor a display.
 """
 
 from __future__ import annotations
@@ -14,9 +14,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from PIL import Image, ImageDraw  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from .legend import _colorbar  # noqa: E402
+from .raster import rasterise  # noqa: E402
 from .visual_scene import Picture  # noqa: E402
 
 SUPERSAMPLE = 2
@@ -24,8 +25,12 @@ SUPERSAMPLE = 2
 
 def write_histograms(stem: Path, summary: dict, picture: Picture, directions: list[str]) -> list[Path]:
     """``stem.png`` and ``stem.svg``: one panel per direction, bars coloured with the surface's scale."""
-    fig, axes = plt.subplots(len(directions), 1, figsize=(7, 2.8 * len(directions) + 0.6), squeeze=False,
-                             constrained_layout=True)
+    height = 2.8 * len(directions) + 0.6
+    fig, axes = plt.subplots(len(directions), 1, figsize=(7, height), squeeze=False)
+    # fixed margins in inches (room for tick labels, two title lines, the label and its note): a layout
+    # engine measuring every text would double the time of this picture
+    fig.subplots_adjust(left=0.8 / 7, right=1 - 0.25 / 7, top=1 - 0.45 / height, bottom=0.95 / height,
+                        hspace=0.35)
     for ax, name in zip(axes[:, 0], directions, strict=True):
         d = summary["directions"][name]
         edges = np.asarray(d["histogram"]["edges"], dtype=float)
@@ -93,34 +98,24 @@ def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
     light = np.array([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0])
     shade = 0.3 + 0.7 * np.abs(normal @ light)  # two-sided: open scans show their back faces
-    rgb = np.clip(rgba[:, :3] * shade[:, None], 0, 1)
-    # a point cloud's points are drawn as dots (a "triangle" of three equal corners), sorted with the faces
-    for part in clouds:
-        step = picture.scale.step(part.vertex_distance)
-        dots = picture.step_rgb(step)
-        tri = np.concatenate([tri, np.repeat(_view(part.vertices)[:, None], 3, axis=1)])
-        rgb = np.concatenate([rgb, dots])
-        rgba = np.concatenate([rgba, np.ones((len(dots), 4))])
+    rgba[:, :3] = np.clip(rgba[:, :3] * shade[:, None], 0, 1)
+    # a point cloud's points are drawn as dots
+    dots = np.concatenate([_view(p.vertices) for p in clouds]) if clouds else np.empty((0, 3))
+    dot_rgb = (np.concatenate([picture.step_rgb(picture.scale.step(p.vertex_distance)) for p in clouds])
+               if clouds else np.empty((0, 3)))
     w, h = size[0] * SUPERSAMPLE, size[1] * SUPERSAMPLE
-    xy = tri[..., :2]
-    low, high = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
+    xy = np.concatenate([tri[..., :2].reshape(-1, 2), dots[:, :2]])
+    low, high = xy.min(axis=0), xy.max(axis=0)
     scale = 0.9 * min(w / max(high[0] - low[0], 1e-300), h / max(high[1] - low[1], 1e-300))
     centre = (low + high) / 2
-    pixels = (xy - centre) * scale * np.array([1, -1]) + np.array([w / 2, h / 2])
-    order = np.argsort(tri[..., 2].mean(axis=1))  # farthest (most negative z) first
-    image = Image.new("RGB", (w, h), "white")
-    draw = ImageDraw.Draw(image, "RGBA")
-    colour8 = np.round(np.column_stack([rgb, rgba[:, 3]]) * 255).astype(int)
-    dot = 1.5 * SUPERSAMPLE
-    for i in order:
-        if colour8[i, 3] == 0:
-            continue
-        if (tri[i, 0] == tri[i, 1]).all():
-            x, y = pixels[i, 0]
-            draw.ellipse([x - dot, y - dot, x + dot, y + dot], fill=tuple(colour8[i]))
-        else:
-            draw.polygon([tuple(p) for p in pixels[i]], fill=tuple(colour8[i]))
-    return image.resize(size, Image.LANCZOS)
+
+    def to_pixels(points):  # x right, y down; the view's z (larger = nearer) is the depth
+        return np.concatenate([(points[..., :2] - centre) * scale * np.array([1, -1]) + np.array([w / 2, h / 2]),
+                               points[..., 2:]], axis=-1)
+
+    pixels = rasterise(to_pixels(tri), rgba, (w, h), dots=to_pixels(dots), dot_rgb=dot_rgb,
+                       dot_radius=1.5 * SUPERSAMPLE)
+    return Image.fromarray(pixels).resize(size, Image.LANCZOS)
 
 
 def write_preview(path: Path, picture: Picture, title: str) -> None:

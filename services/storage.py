@@ -301,7 +301,8 @@ class S3Storage:
         names = []
         while True:
             page = self._call("listing", prefix, self.client.list_objects_v2, **options)
-            names += [item["Key"][len(base):] for item in page.get("Contents", [])]
+            # a key equal to the folder itself is a folder marker (consoles and SeaweedFS make them), no object
+            names += [item["Key"][len(base):] for item in page.get("Contents", []) if item["Key"] != base]
             if len(names) >= limit or not page.get("IsTruncated"):
                 break
             options["ContinuationToken"] = page["NextContinuationToken"]

@@ -170,11 +170,12 @@ def face_distances(faces: np.ndarray, vertex_distance: np.ndarray, result: Direc
     candidates = [vertex_distance[faces[:, i]] for i in range(3)]
     on_face = result.kept & (result.samples.face >= 0)
     face, value = result.samples.face[on_face], result.result.distance[on_face]
-    worst = np.full(len(faces), np.nan)
-    order = np.lexsort((np.abs(value), face))  # by face, then magnitude: each face's last is its worst
-    face, value = face[order], value[order]
-    last = np.flatnonzero(np.r_[face[1:] != face[:-1], True]) if len(face) else np.empty(0, dtype=int)
-    worst[face[last]] = value[last]
+    largest = np.full(len(faces), -1.0)
+    np.maximum.at(largest, face, np.abs(value))
+    is_worst = np.abs(value) == largest[face]
+    worst = np.full(len(faces), -np.inf)
+    np.maximum.at(worst, face[is_worst], value[is_worst])  # of +d and -d on one face, +d (outside)
+    worst[largest < 0] = np.nan
     candidates.append(worst)
     stacked = np.stack(candidates, axis=1)
     magnitude = np.where(np.isnan(stacked), -1.0, np.abs(stacked))

@@ -83,15 +83,18 @@ def make_celery(settings: Settings) -> Celery:
 
 
 def warm_up() -> None:
-    """Compile the distance and sampling kernels once in the parent, so every forked pool child starts warm."""
+    """Compile the distance, sampling and preview kernels once in the parent, so every forked pool child
+    starts warm."""
     try:
         from services.distance import warm_up as warm_up_engine
+        from services.raster import warm_up as warm_up_raster
         from services.sampling import warm_up as warm_up_sampling
 
         warm_up_engine()
         warm_up_sampling()
+        warm_up_raster()
     except Exception:  # warming is an optimisation; a broken engine shows in the first job instead
-        log.warning("could not warm up the distance engine", exc_info=True)
+        log.warning("could not warm up the compiled kernels", exc_info=True)
 
 
 def run_worker(concurrency: int | None = None) -> None:

@@ -143,3 +143,49 @@ def test_storage_urls_choose_the_implementation(tmp_path):
     assert isinstance(s3, S3Storage) and s3.bucket == "bucket" and s3.prefix == "some/prefix"
     with pytest.raises(ValueError, match="ABSTAND_STORAGE_URL"):
         open_storage("ftp://x")
+
+
+def _job(store, meshes_dir, overrides) -> dict:
+    for name in ("fandisk.obj", "fandisk-20pct.obj"):
+        store.put_file(f"tenant-a/meshes/{name}", meshes_dir / name)
+    return {"id": f"j{time.monotonic_ns()}", "tenant": "tenant-a", "created_at": jobs.now(),
+            "spec": {"reference": "tenant-a/meshes/fandisk.obj", "actual": "tenant-a/meshes/fandisk-20pct.obj",
+                     "overrides": {"sampling": {"count": 20000}, **overrides}}}
+
+
+def _artifacts(store, job) -> list[str]:
+    return store.objects(jobs.artifact_key(job["tenant"], job["id"], "x")[:-1])
+
+
+def test_a_job_uploads_its_sample_arrays_while_it_draws_the_exports(store, meshes_dir):
+    job = _job(store, meshes_dir, {"export": {"formats": ["png", "histogram"]}})
+    seen_while_exporting = []
+
+    def progress(stage, fraction):
+        if stage == "exporting" and fraction == 1.0:  # the comparison has not returned yet
+            deadline = time.monotonic() + 30
+            while "samples_actual_to_reference.npz" not in _artifacts(store, job) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            seen_while_exporting.extend(_artifacts(store, job))
+
+    manifest = jobs.run_job(job, store, progress)
+    assert "samples_actual_to_reference.npz" in seen_while_exporting
+    assert "summary.json" not in seen_while_exporting  # written after the exports
+    names = [a["name"] for a in manifest["artifacts"]]
+    assert names == sorted(names) == _artifacts(store, job)
+    assert {"preview.png", "histogram.svg", "summary.json", "samples_actual_to_reference.npz"} <= set(names)
+    assert all(a["size"] == store.size(jobs.artifact_key("tenant-a", job["id"], a["name"]))
+               for a in manifest["artifacts"])
+
+
+def test_a_job_that_fails_after_some_uploads_leaves_no_artifacts(store, meshes_dir):
+    job = _job(store, meshes_dir, {"export": {"formats": ["png"]}})
+
+    def progress(stage, fraction):
+        if stage == "exporting" and fraction == 1.0:
+            raise RuntimeError("cancelled while exporting")
+
+    with pytest.raises(RuntimeError):
+        jobs.run_job(job, store, progress)
+    assert _artifacts(store, job) == []
+    assert jobs.read_manifest(store, "tenant-a", job["id"]) is None
