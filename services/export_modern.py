@@ -40,13 +40,20 @@ def write_ply(path: Path, picture: Picture, part: Part, legend_name: str) -> dic
         vertex[channel] = rgba[:, i]
     vertex["distance"] = vertex["quality"] = part.vertex_distance
     elements = [PlyElement.describe(vertex, "vertex")]
-    if part.faces is not None and len(part.faces):
-        face = np.empty(len(part.faces), dtype=[("vertex_indices", "i4", (3,))])
-        face["vertex_indices"] = part.faces
-        elements.append(PlyElement.describe(face, "face"))
+    face = np.empty(0 if part.faces is None else len(part.faces),
+                    dtype=[("count", "u1"), ("vertex_indices", "<i4", (3,))])
+    if len(face):
+        face["count"], face["vertex_indices"] = 3, part.faces
+        shape = np.empty(len(face), dtype=[("vertex_indices", "<i4", (3,))])  # for the header's lines only
+        elements.append(PlyElement.describe(shape, "face", len_types={"vertex_indices": "u1"}))
     comments = [f"Abstand {part.role}: distance = {picture.text.label}, NaN where excluded",
                 f"legend {legend_name}: range {picture.scale.low:g} .. {picture.scale.high:g}"]
-    PlyData(elements, text=False, byte_order="<", comments=comments).write(str(path))
+    header = PlyData(elements, text=False, byte_order="<", comments=comments).header
+    # plyfile gives the header; the body is the arrays' bytes (plyfile writes list rows one by one, 30x slower)
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii") + b"\n")
+        f.write(vertex.astype(vertex.dtype.newbyteorder("<")).tobytes())
+        f.write(face.tobytes())
     return {"vertices": len(part.vertices), "faces": 0 if part.faces is None else len(part.faces)}
 
 
@@ -110,8 +117,8 @@ class _Glb:
 
 
 def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png: Path, legend_name: str) -> dict:
-    """One node per surface (faces unwelded so each keeps its colour step, as in the OBJ), the glyphs, and the
-    legend (colour quads plus the caption texture). Custom attributes: ``_DISTANCE`` (each vertex's distance),
+    """One node per surface (a colour-coded one unwelded so each face keeps its colour step, as in the OBJ),
+    the glyphs, and the legend (colour quads plus the caption texture). Custom attributes: ``_DISTANCE`` (each vertex's distance),
     ``_FACE_DISTANCE`` (what its face is coloured by) and ``_EXCLUDED`` (1 where the vertex has no distance)."""
     glb = _Glb()
     nodes = {}
@@ -121,6 +128,11 @@ def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png:
             rgba = vertex_rgba(picture, part)
             material = glb.material(part.role, blend=bool((rgba[:, 3] < 255).any()))
             glb.mesh(part.role, part.vertices, rgba, mode=gl.POINTS, material=material)
+        elif len(part.faces) and not part.coloured and len(np.unique(part.face_alpha)) == 1:
+            # one colour and opacity for the whole surface: shared vertices, a third of the size
+            rgba = np.repeat(_rgba8(picture.single[None], part.face_alpha[:1]), len(part.vertices), axis=0)
+            material = glb.material(part.role, blend=bool(part.face_alpha[0] < 1))
+            glb.mesh(part.role, part.vertices, rgba, part.faces, material=material)
         elif len(part.faces):
             corners = part.faces.ravel()
             rgba = np.repeat(_rgba8(rgb, part.face_alpha), 3, axis=0)
@@ -133,8 +145,7 @@ def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png:
                          # the value the face is coloured by (see visual_scene.face_distances)
                          "_FACE_DISTANCE": (np.repeat(np.nan_to_num(part.face_distance, nan=0.0), 3)
                                             .astype(np.float32), gl.SCALAR)}
-            glb.mesh(part.role, part.vertices[corners], rgba, np.arange(len(corners)), material=material,
-                     extra=extra)
+            glb.mesh(part.role, part.vertices[corners], rgba, material=material, extra=extra)  # no index needed
         nodes[part.role] = len(glb.gltf.nodes) - 1
     glyphs = picture.glyphs
     if len(glyphs.start):

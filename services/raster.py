@@ -44,7 +44,17 @@ def rasterise(triangles: np.ndarray, rgba: np.ndarray, size: tuple[int, int],
     translucent = np.flatnonzero((rgba[:, 3] > 0.0) & (rgba[:, 3] < 1.0))
     back_to_front = translucent[np.argsort(triangles[translucent, :, 2].mean(axis=1), kind="stable")]
     _fill(triangles, rgba, back_to_front, colour, depth)
-    return np.round(colour * 255).astype(np.uint8)
+    return _to_bytes(colour)
+
+
+@numba.njit(cache=True, nogil=True)
+def _to_bytes(colour):
+    """(H, W, 3) float in [0, 1] -> uint8, rounded to nearest (without numpy's full-size temporaries)."""
+    out = np.empty(colour.shape, dtype=np.uint8)
+    flat, result = colour.reshape(-1), out.reshape(-1)
+    for i in range(len(flat)):
+        result[i] = np.uint8(min(max(flat[i], 0.0), 1.0) * 255.0 + 0.5)
+    return out
 
 
 @numba.njit(cache=True, inline="always")

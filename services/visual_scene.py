@@ -252,18 +252,18 @@ def _glyphs(summary, preset, results, shown_dirs, glyph_scale, picture, face_bud
     info = {"requested_per_direction": g.count, "directions": shown_dirs, "shape": g.shape, "written": 0, "reasons": []}
     if g.count == 0 or not shown_dirs:
         return _no_glyphs(), info
-    candidates = {}
+    candidates, lengths = {}, []
     for name in shown_dirs:
         r = results[name]
         length = np.linalg.norm(r.result.closest - r.samples.points, axis=1)
         candidates[name] = np.flatnonzero(r.kept & np.isfinite(length) & (length > 0))
+        lengths.append(length[candidates[name]])
     budget = face_budget
     plan = plan_glyphs(g.count * len(shown_dirs), sum(min(g.count, len(c)) for c in candidates.values()), g.sides,
                        budget)
     share = plan.count / max(sum(min(g.count, len(c)) for c in candidates.values()), 1)
     diagonal = float(np.linalg.norm(np.subtract(*picture.bounds)))
-    lengths = np.concatenate([np.linalg.norm(results[n].result.closest[c] - results[n].samples.points[c], axis=1)
-                              for n, c in candidates.items()])
+    lengths = np.concatenate(lengths)
     radius = g.radius or auto_radius(diagonal, float(np.median(lengths)) if len(lengths) else diagonal)
     start, end, dist, step, group, groups = [], [], [], [], [], []
     for name in shown_dirs:
