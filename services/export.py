@@ -40,12 +40,12 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
         return []
     picture = plan_picture(summary, preset, reference, actual, results)
     written: list[Path] = []
+    done = on_artifact or (lambda path: None)
 
     def wrote(*paths: Path) -> None:
         written.extend(paths)
         for path in paths:
-            if on_artifact is not None:
-                on_artifact(path)
+            done(path)
 
     excluded_label = "excluded / context" if picture.any_excluded else "context"
     has_single = picture.any_excluded or any(not p.coloured for p in picture.parts)

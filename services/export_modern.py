@@ -49,7 +49,7 @@ def write_ply(path: Path, picture: Picture, part: Part, legend_name: str) -> dic
     comments = [f"Abstand {part.role}: distance = {picture.text.label}, NaN where excluded",
                 f"legend {legend_name}: range {picture.scale.low:g} .. {picture.scale.high:g}"]
     header = PlyData(elements, text=False, byte_order="<", comments=comments).header
-    # plyfile gives the header; the body is the arrays' bytes (plyfile writes list rows one by one, 30x slower)
+    # plyfile gives the header; the body is the arrays' bytes (plyfile writes list rows one by one, 20x slower)
     with open(path, "wb") as f:
         f.write(header.encode("ascii") + b"\n")
         f.write(vertex.astype(vertex.dtype.newbyteorder("<")).tobytes())
@@ -118,8 +118,9 @@ class _Glb:
 
 def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png: Path, legend_name: str) -> dict:
     """One node per surface (a colour-coded one unwelded so each face keeps its colour step, as in the OBJ),
-    the glyphs, and the legend (colour quads plus the caption texture). Custom attributes: ``_DISTANCE`` (each vertex's distance),
-    ``_FACE_DISTANCE`` (what its face is coloured by) and ``_EXCLUDED`` (1 where the vertex has no distance)."""
+    the glyphs, and the legend (colour quads plus the caption texture). Custom attributes: ``_DISTANCE``
+    (each vertex's distance), ``_FACE_DISTANCE`` (what its face is coloured by) and ``_EXCLUDED`` (1 where
+    the vertex has no distance)."""
     glb = _Glb()
     nodes = {}
     for part in picture.parts:

@@ -254,9 +254,10 @@ def run_comparison(
 
     done = on_artifact or (lambda path: None)
     artifacts = []
-    for result in results.values() if preset.export.samples else ():
-        artifacts.append(_write_samples(out_dir, result))
-        done(out_dir / artifacts[-1]["name"])
+    if preset.export.samples:
+        for result in results.values():
+            artifacts.append(_write_samples(out_dir, result))
+            done(out_dir / artifacts[-1]["name"])
     if preset.export.formats:
         from .export import write_exports  # imported when needed: matplotlib is slow to import
 
