@@ -83,9 +83,11 @@ def make_celery(settings: Settings) -> Celery:
 
 
 def warm_up() -> None:
-    """Compile the distance, sampling and preview kernels once in the parent, so every forked pool child
-    starts warm."""
+    """Compile the distance, sampling and preview kernels and import the exporters (matplotlib and co.)
+    once in the parent, so every forked pool child starts warm: a fresh child's first job with exports
+    otherwise spends seconds importing, inside its time limit."""
     try:
+        from services import export  # noqa: F401
         from services.distance import warm_up as warm_up_engine
         from services.raster import warm_up as warm_up_raster
         from services.sampling import warm_up as warm_up_sampling
@@ -94,7 +96,7 @@ def warm_up() -> None:
         warm_up_sampling()
         warm_up_raster()
     except Exception:  # warming is an optimisation; a broken engine shows in the first job instead
-        log.warning("could not warm up the compiled kernels", exc_info=True)
+        log.warning("could not warm up the compiled kernels and exporters", exc_info=True)
 
 
 def run_worker(concurrency: int | None = None) -> None:
