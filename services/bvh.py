@@ -60,7 +60,7 @@ def _reset(a, value):
             a[i, k] = value
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # without the GIL: the pipeline builds the reference's tree in a thread
 def _build(lo, hi, cen, leaf_size):
     # Plain loops only: array expressions would make numba's (cold-cache) compilation several seconds slower.
     n = cen.shape[0]

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import threading
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +60,18 @@ def _points(name: str, a, n: int | None = None) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (V, 3) float64 vertices and (F, 3) int64 faces, as the engine indexes them."""
+    v = _points("vertices", vertices)
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+        raise AbstandInputError(f"faces: expected an (F, 3) integer array, got shape {f.shape}, {f.dtype}")
+    f = f.astype(np.int64, copy=False)
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise AbstandInputError(f"faces: vertex index out of range 0..{len(v) - 1}")
+    return v, f
+
+
 def _cone(cone_angle, query_normals, n: int):
     """(unit normals (N, 3) or None, cos, sin) for the double cone, validated."""
     if cone_angle is None:
@@ -95,6 +110,18 @@ def processing_order(queries: np.ndarray) -> np.ndarray:
 
 
 _trees: OrderedDict = OrderedDict()
+_building: dict[bytes, Future] = {}  # builds in flight, by key: a second caller waits instead of building
+_lock = threading.Lock()
+_background = ThreadPoolExecutor(1, thread_name_prefix="abstand-index")
+
+
+def _after_fork() -> None:  # a forked child (a worker's pool child) has none of the parent's threads
+    global _lock, _background
+    _lock, _background = threading.Lock(), ThreadPoolExecutor(1, thread_name_prefix="abstand-index")
+    _building.clear()
+
+
+os.register_at_fork(after_in_child=_after_fork)
 
 
 def _kept(key: bytes, build: Callable[[object], object]):
@@ -102,17 +129,52 @@ def _kept(key: bytes, build: Callable[[object], object]):
     parts of a split job, vertex colours after the samples, a QA line's nominal job after job).
 
     The newest index is always kept; older ones only while all together stay under ``_KEPT_BYTES``.
+    Thread-safe: while one thread builds ``key`` (:func:`index_in_background`), others wait for it.
     """
-    value = build(_trees.pop(key, None))
-    _trees[key] = value
-    while len(_trees) > 1 and sum(_nbytes(v) for v in _trees.values()) > _KEPT_BYTES:
-        _trees.popitem(last=False)
+    while True:
+        with _lock:
+            pending = _building.get(key)
+            if pending is None:
+                pending = _building[key] = Future()
+                previous = _trees.pop(key, None)
+                break
+        try:
+            pending.result()
+        except BaseException:  # noqa: BLE001 - that build failed: build here, and meet its error first-hand
+            pass
+    try:
+        value = build(previous)
+    except BaseException as exc:
+        with _lock:
+            del _building[key]
+            if previous is not None:
+                _trees[key] = previous
+        pending.set_exception(exc)
+        raise
+    with _lock:
+        _trees[key] = value
+        while len(_trees) > 1 and sum(_nbytes(v) for v in _trees.values()) > _KEPT_BYTES:
+            _trees.popitem(last=False)
+        del _building[key]
+    pending.set_result(None)
     return value
+
+
+def index_in_background(vertices: np.ndarray, faces: np.ndarray, signed: bool = False) -> Future:
+    """Start building the index of a target mesh (BVH, and pseudonormals when ``signed``) in a thread.
+
+    A later :func:`surface_distances` against the same mesh uses it, waiting for it if need be. The
+    pipeline starts the reference's index as soon as the reference is loaded, so that it is built while
+    the actual loads and is sampled (the compiled build runs without the GIL).
+    """
+    v, f = _mesh(vertices, faces)
+    return _background.submit(_tree, v, f, signed) if len(f) else Future()
 
 
 def forget_indexes() -> None:
     """Drop the kept trees (a benchmark that times the index build with the queries calls this first)."""
-    _trees.clear()
+    with _lock:
+        _trees.clear()
 
 
 def _nbytes(value) -> int:
@@ -192,13 +254,7 @@ def surface_distances(
     DistanceResult with distance (N,), closest (N, 3), index (N,) into ``faces``.
     """
     q = _points("queries", queries)
-    v = _points("vertices", vertices)
-    f = np.asarray(faces)
-    if f.ndim != 2 or f.shape[1] != 3 or (f.size and not np.issubdtype(f.dtype, np.integer)):
-        raise AbstandInputError(f"faces: expected an (F, 3) integer array, got shape {f.shape}, {f.dtype}")
-    f = f.astype(np.int64, copy=False)
-    if f.size and (f.min() < 0 or f.max() >= len(v)):
-        raise AbstandInputError(f"faces: vertex index out of range 0..{len(v) - 1}")
+    v, f = _mesh(vertices, faces)
     n = len(q)
     normals, cos_t, sin_t = _cone(cone_angle, query_normals, n)
     bound2 = _bound2(max_distance)

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .distance import BLOCK, DistanceResult, processing_order, sample_distances, surface_distances, warm_up
+from .distance import (BLOCK, DistanceResult, index_in_background, processing_order, sample_distances,
+                       surface_distances, warm_up)
 from .load import Surface, load_surface
 from .presets import Preset
 from .results import (
@@ -156,15 +157,18 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
     timings = {} if timings is None else timings
     clock = time.perf_counter()
     report("loading", 0.0)
-    surfaces = {
-        "reference": load_surface(reference, max_bytes=max_bytes, max_elements=max_elements),
-        "actual": load_surface(actual, max_bytes=max_bytes, max_elements=max_elements),
-    }
+    names = ["actual_to_reference"] + (["reference_to_actual"] if preset.directions == "both" else [])
+    plan = {name: _roles(name) for name in names}
+    targets = {target for _, target in plan.values()}
+    surfaces = {}
+    for role, path in (("reference", reference), ("actual", actual)):
+        surfaces[role] = surface = load_surface(path, max_bytes=max_bytes, max_elements=max_elements)
+        if role in targets and preset.distance.mode == "surface" and not surface.is_point_cloud:
+            # the target's index is built in a thread while the other input loads and the samples are drawn
+            index_in_background(surface.vertices, surface.faces, signed=preset.distance.signed)
     timings["loading"] = time.perf_counter() - clock
     report("loading", 1.0)
     warnings = _input_warnings(surfaces)
-    names = ["actual_to_reference"] + (["reference_to_actual"] if preset.directions == "both" else [])
-    plan = {name: _roles(name) for name in names}
     clock = time.perf_counter()
     report("sampling", 0.0)
     needed = {source for source, _ in plan.values()}

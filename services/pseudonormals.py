@@ -32,7 +32,7 @@ def pseudonormals(tri: np.ndarray, corner_ids: np.ndarray):
     return _accumulate(tri, np.ascontiguousarray(corner_ids), edge_ids, nv, int(edge_ids.max()) + 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _accumulate(tri, vid, eid, nv, ne):
     f = tri.shape[0]
     fn = np.zeros((f, 3))
