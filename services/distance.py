@@ -168,7 +168,11 @@ def index_in_background(vertices: np.ndarray, faces: np.ndarray, signed: bool = 
     the actual loads and is sampled (the compiled build runs without the GIL).
     """
     v, f = _mesh(vertices, faces)
-    return _background.submit(_tree, v, f, signed) if len(f) else Future()
+    if len(f):
+        return _background.submit(_tree, v, f, signed)
+    nothing = Future()  # a mesh without faces has no index: queries against it need none
+    nothing.set_result(None)
+    return nothing
 
 
 def forget_indexes() -> None:

@@ -86,6 +86,11 @@ def warm_up() -> None:
     """Compile the distance, sampling and preview kernels and import the exporters (matplotlib and co.)
     once in the parent, so every forked pool child starts warm: a fresh child's first job with exports
     otherwise spends seconds importing, inside its time limit."""
+    import numba
+
+    # The children are forked after these kernels ran here. numba's GNU OpenMP layer kills a forked child
+    # (it is what numba picks when a library bundling an old TBB, e.g. pymeshlab or open3d, loaded first).
+    numba.config.THREADING_LAYER = "forksafe"
     try:
         from services import export  # noqa: F401
         from services.distance import warm_up as warm_up_engine

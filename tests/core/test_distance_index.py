@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-import multiprocessing
+import subprocess
+import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -43,12 +45,28 @@ def test_an_index_built_ahead_in_the_background_is_the_one_the_query_uses(builds
     fresh = surface_distances(queries(), vertices, faces, signed=True)
     assert builds == ["MainThread"]
     forget_indexes()
-    ahead = index_in_background(vertices, faces, signed=True)
-    result = surface_distances(queries(), vertices, faces, signed=True)  # waits for it if need be
-    ahead.result()
-    assert len(builds) == 2 and builds[1].startswith("abstand-index")
+    index_in_background(vertices, faces, signed=True).result(timeout=60)
+    result = surface_distances(queries(), vertices, faces, signed=True)
+    assert len(builds) == 2 and builds[1].startswith("abstand-index")  # not built again by the query
     for field in ("distance", "closest", "index"):
         assert np.array_equal(getattr(result, field), getattr(fresh, field))
+
+
+def test_a_query_waits_for_the_build_in_flight_instead_of_building_again(monkeypatch, builds):
+    vertices, faces = sphere()
+    started, counting = threading.Event(), distance.build_bvh
+
+    def slow(v, f):
+        started.set()
+        time.sleep(0.3)  # the query arrives while this build runs
+        return counting(v, f)
+
+    monkeypatch.setattr(distance, "build_bvh", slow)
+    ahead = index_in_background(vertices, faces)
+    assert started.wait(30)
+    result = surface_distances(queries(), vertices, faces)
+    assert ahead.done() and len(builds) == 1 and builds[0].startswith("abstand-index")
+    assert np.isfinite(result.distance).all()
 
 
 def test_threads_asking_for_one_new_mesh_at_once_build_it_once(builds):
@@ -85,21 +103,34 @@ def test_a_failed_background_build_is_built_again_by_the_query(monkeypatch, buil
     assert np.isfinite(result.distance).all()
 
 
-def _child_measures(vertices, faces, out):
-    index_in_background(vertices, faces).result()
-    out.put(surface_distances(queries(100), vertices, faces).distance)
+FORKED = """
+import os, sys, trimesh
+from services.distance import _trees, index_in_background
+first = trimesh.creation.icosphere(subdivisions=2)
+index_in_background(first.vertices, first.faces).result(timeout=60)  # the parent's thread now exists
+pid = os.fork()
+if pid == 0:
+    second = trimesh.creation.icosphere(subdivisions=3)
+    try:
+        index_in_background(second.vertices, second.faces).result(timeout=30)
+        os._exit(0 if len(_trees) == 2 else 3)
+    except Exception:
+        os._exit(4)
+sys.exit(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+"""
 
 
 def test_a_forked_child_builds_in_the_background_too():
-    """Celery's pool children are forked from a parent that may have used the engine."""
-    vertices, faces = sphere(3)
-    surface_distances(queries(10), vertices, faces)  # the parent's engine has been used
-    index_in_background(*sphere(2)).result()  # and its background thread started
-    context = multiprocessing.get_context("fork")
-    out = context.Queue()
-    child = context.Process(target=_child_measures, args=(vertices, faces, out))
-    child.start()
-    got = out.get(timeout=60)
-    child.join(60)
-    assert child.exitcode == 0
-    assert np.array_equal(got, surface_distances(queries(100), vertices, faces).distance)
+    """Celery's pool children are forked from a parent that may have used the background thread.
+
+    In a fresh interpreter that uses no parallel kernel: forking a process that has used GNU OpenMP (one of
+    numba's threading layers; the test process may have) is unsafe whatever this module does.
+    """
+    result = subprocess.run([sys.executable, "-c", FORKED], timeout=180, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_a_mesh_without_faces_needs_no_index_and_its_future_is_done_at_once(builds):
+    vertices, _ = sphere(1)
+    assert index_in_background(vertices, np.empty((0, 3), dtype=np.int64)).result(timeout=1) is None
+    assert builds == []
