@@ -72,7 +72,8 @@ def main(argv=None) -> int:
                                    for p in picture.parts if p.coloured],
             "scene.glb": lambda: write_glb(out / "scene.glb", picture, legend, out / "legend_captions.png",
                                            "legend.png"),
-            "preview.png (of which the render below)": lambda: write_preview(out / "preview.png", picture, "bench"),
+            "preview.png (of which the render below)": lambda: write_preview(out / "preview.png", picture, "bench",
+                                                                             out / "legend.png"),
             "  render_image": lambda: render_image(picture),
             "histogram.png + .svg": lambda: write_histograms(out / "histogram", summary, picture, directions),
         }

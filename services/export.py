@@ -47,10 +47,8 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
         for path in paths:
             done(path)
 
-    excluded_label = "excluded / context" if picture.any_excluded else "context"
-    has_single = picture.any_excluded or any(not p.coloured for p in picture.parts)
     write_legend_png(out_dir / LEGEND, picture.scale, picture.text,
-                     (picture.single, excluded_label) if has_single else None)
+                     (picture.single, picture.single_label) if picture.single_label else None)
     wrote(out_dir / LEGEND)
     legend = legend_quads(picture.scale, picture.bounds, with_swatch=picture.any_excluded)
     if "obj" in formats or "glb" in formats:
@@ -75,7 +73,7 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
         info["glb"] = write_glb(out_dir / "scene.glb", picture, legend, out_dir / CAPTIONS, LEGEND)
         wrote(out_dir / "scene.glb")
     if "png" in formats:
-        write_preview(out_dir / "preview.png", picture, _title(summary, preset))
+        write_preview(out_dir / "preview.png", picture, _title(summary, preset), out_dir / LEGEND)
         wrote(out_dir / "preview.png")
     if "histogram" in formats:
         wrote(*write_histograms(out_dir / "histogram", summary, picture, info["glyphs"]["directions"]

@@ -6,7 +6,6 @@ back to front, supersampled), so it needs neither OpenGL nor a display.
 
 from __future__ import annotations
 
-import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -14,9 +13,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from PIL import Image  # noqa: E402
+from matplotlib import font_manager  # noqa: E402
+from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
-from .legend import _colorbar  # noqa: E402
 from .raster import rasterise  # noqa: E402
 from .visual_scene import Picture  # noqa: E402
 
@@ -118,31 +117,16 @@ def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image
     return Image.fromarray(pixels).resize(size, Image.LANCZOS)
 
 
-def write_preview(path: Path, picture: Picture, title: str) -> None:
-    """The render with its legend beside it, headless."""
-    image = render_image(picture)
-    fig = plt.figure(figsize=(10.5, 6.6), dpi=110)
-    ax = fig.add_axes([0.0, 0.02, 0.8, 0.9])
-    ax.imshow(np.asarray(image))
-    ax.set_axis_off()
-    cax = fig.add_axes([0.84, 0.18, 0.03, 0.56])
-    _colorbar(fig, cax, picture.scale, picture.text)
-    fig.text(0.82, 0.93, textwrap.fill(picture.text.title, 24), fontsize=10, weight="bold", va="top")
-    if picture.text.note:
-        lines = [textwrap.fill(n, 34) for n in picture.text.note.split("; ")]
-        fig.text(0.82, 0.855, "\n".join(lines), fontsize=6.5, va="top")
-    if picture.any_excluded or any(not p.coloured for p in picture.parts):
-        fig.patches.append(plt.Rectangle((0.84, 0.08), 0.03, 0.04, transform=fig.transFigure,
-                                         color=picture.single, ec="k", lw=0.5))
-        fig.text(0.88, 0.1, _single_label(picture), fontsize=7.5, va="center")
-    fig.text(0.01, 0.96, title, fontsize=10)
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def _single_label(picture: Picture) -> str:
-    labels = [f"{p.role} (context)" for p in picture.parts if not p.coloured]
-    if picture.any_excluded:
-        labels.append("excluded")
-    return "\n".join(labels)
-
+def write_preview(path: Path, picture: Picture, title: str, legend_png: Path) -> None:
+    """The render with the legend beside it (``legend_png`` pasted as it is, so it keeps the scale's exact
+    colours) and a title line; headless."""
+    render = render_image(picture)
+    legend = Image.open(legend_png).convert("RGB")
+    top, gap = 40, 10
+    canvas = Image.new("RGB", (render.width + gap + legend.width + gap, top + max(render.height, legend.height)),
+                       "white")
+    canvas.paste(render, (0, top))
+    canvas.paste(legend, (render.width + gap, top + max(render.height - legend.height, 0) // 2))
+    font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), 18)  # matplotlib ships it
+    ImageDraw.Draw(canvas).text((12, 10), title, fill="black", font=font)
+    canvas.save(path)

@@ -85,6 +85,14 @@ class Picture:
         points = np.vstack([p.vertices for p in self.parts])
         return np.array([points.min(axis=0), points.max(axis=0)])
 
+    @property
+    def single_label(self) -> str:
+        """What the single colour stands for, one line each: context surfaces, excluded samples."""
+        labels = [f"{p.role} (context)" for p in self.parts if not p.coloured]
+        if self.any_excluded:
+            labels.append("excluded")
+        return "\n".join(labels)
+
     def step_rgb(self, step: np.ndarray) -> np.ndarray:
         """(N, 3) sRGB of colour steps (N,); a step of -1 gets the single colour."""
         return np.where(step[:, None] >= 0, self.scale.colors[np.maximum(step, 0)], self.single)
