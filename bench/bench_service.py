@@ -102,6 +102,14 @@ def loadavg() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
+def stop_servers_on_sigterm() -> None:
+    """SIGTERM unwinds like Ctrl-C, so the ExitStack stops every server the bench started."""
+    def on_term(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
 def say(*args) -> None:
     print(*args, file=sys.stderr, flush=True)
 
@@ -473,10 +481,7 @@ def main(argv=None) -> int:
     parser.add_argument("--keep", action="store_true", help="keep the temporary folder (logs, data)")
     args = parser.parse_args(argv)
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    signal.signal(signal.SIGTERM, on_term)
+    stop_servers_on_sigterm()
     work = Path(tempfile.mkdtemp(prefix="abstand-bench-service-"))
     began, load_before = time.monotonic(), loadavg()
     say(f"load average {load_before}; working in {work}")

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import signal
 import sys
 import tempfile
 import time
@@ -48,7 +47,7 @@ for path in (REPO, REPO / "tests" / "service", REPO / "bench"):
 import httpx
 import numpy as np
 import service_stack as ss
-from bench_service import KEY, MESHES, TENANT, loadavg, med, say
+from bench_service import KEY, MESHES, TENANT, loadavg, med, say, stop_servers_on_sigterm
 
 CONFIGS = {  # name: (worker processes, numba threads per process)
     "1 worker": (1, 1),
@@ -114,10 +113,7 @@ def main(argv=None) -> int:
     parser.add_argument("--keep", action="store_true", help="keep the temporary folder (logs)")
     args = parser.parse_args(argv)
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    signal.signal(signal.SIGTERM, on_term)
+    stop_servers_on_sigterm()
     work = Path(tempfile.mkdtemp(prefix="abstand-bench-split-"))
     logs = work / "logs"
     logs.mkdir()
