@@ -32,7 +32,7 @@ BYTES_PER_SAMPLE = 128
 BYTES_PER_INPUT_FACE = 320
 BYTES_PER_EXPORTED_FACE = 512
 EXPORT_BASE_BYTES = 128 * 1024 * 1024  # the exporters' imports, the preview raster and matplotlib
-SCENE_FORMATS = ("obj", "ply", "glb", "png")
+SCENE_FORMATS = ("obj", "ply", "glb", "png", "report")
 MAX_JSON_DEPTH = 32
 MAX_JSON_BYTES = 4 * 1024 * 1024  # a job or preset document; inputs travel as files, never inside JSON
 

@@ -315,6 +315,7 @@ def run_comparison(
     on_artifact: Callable[[Path], None] | None = None,
     caches: Caches | None = None,
     limits: Limits | None = None,
+    labels: dict[str, str] | None = None,
 ) -> dict:
     """Compare ``actual`` against ``reference`` as ``preset`` says and write the results to ``out_dir``.
 
@@ -345,6 +346,8 @@ def run_comparison(
     caches : Caches, optional
         Loaded surfaces and built indexes kept from earlier comparisons, and for later ones; default:
         new ones for this comparison alone.
+    labels : dict, optional
+        A job's labels (part number, serial), printed in the report's header.
     """
     report = progress or no_progress
     out_dir = Path(out_dir)
@@ -401,7 +404,7 @@ def run_comparison(
         report("exporting", 0.0)
         surfaces = comparison.surfaces
         artifacts += write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], results,
-                                   comparison.vertex_distances, on_artifact=done)
+                                   comparison.vertex_distances, on_artifact=done, labels=labels)
         timings["exporting"] = time.perf_counter() - clock
         report("exporting", 1.0)
     timings["total"] = time.perf_counter() - started

@@ -287,14 +287,39 @@ class Legend(_Section):
 
 
 class Export(_Section):
-    formats: list[Literal["obj", "ply", "glb", "png", "histogram"]] = Field(
+    formats: list[Literal["obj", "ply", "glb", "png", "histogram", "report"]] = Field(
         default_factory=list, description="obj: OBJ+MTL scene; ply: binary PLY per coloured surface; glb: glTF "
-        "2.0; png: preview render; histogram: PNG+SVG. Every colour-coded export comes with legend.png."
+        "2.0; png: preview render; histogram: PNG+SVG; report: the inspection report, report.html (self-contained, "
+        "with the 3D view) and report.pdf. Every colour-coded export comes with legend.png."
     )
     polygon_budget: Int = Field(2_000_000, ge=1000, description="Faces in the whole OBJ scene at most.")
     samples: bool = Field(True, description="Write the per-sample arrays samples_<direction>.npz (about 85 bytes "
                           "per sample: points, normals, distances, partners, status). A QA line that keeps only "
                           "the summary and verdict turns this off.")
+
+
+class SectionPlane(_Section):
+    origin: tuple[float, float, float] = Field(description="A point of the plane, reference frame.")
+    normal: tuple[float, float, float] = Field(description="The plane's normal (any non-zero length).")
+
+    @field_validator("normal")
+    @classmethod
+    def _nonzero(cls, value: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not sum(c * c for c in value) > 0:
+            raise ValueError("normal must not be the zero vector")
+        return value
+
+
+class Report(_Section):
+    """The inspection report (``export.formats`` "report")."""
+
+    callouts: Int = Field(5, ge=0, le=50, description="Labels at the N worst deviations (signed values), one per "
+                          "spot: a deviation within report.callout_spacing of a worse one is not labelled again.")
+    callout_spacing: float = Field(0.05, gt=0, le=1, description="The radius, as a share of the reference's "
+                                   "bounding-box diagonal, within which a worse callout suppresses others.")
+    sections: list[SectionPlane] = Field(default_factory=list, max_length=12, description="Planes through the part: "
+                                         "each adds a 2D plot of the nominal and actual outlines in that plane, "
+                                         "the actual's coloured by deviation.")
 
 
 class Preset(_Section):
@@ -316,6 +341,7 @@ class Preset(_Section):
     glyphs: Glyphs = Field(default_factory=Glyphs)
     legend: Legend = Field(default_factory=Legend)
     export: Export = Field(default_factory=Export)
+    report: Report = Field(default_factory=Report)
 
     @model_validator(mode="after")
     def _tolerance_map(self) -> Preset:

@@ -101,7 +101,8 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
             with inputs.naming_stored_objects():
                 summary = run_comparison(inputs.local["reference"], inputs.local["actual"], preset, out_dir,
                                          report, max_bytes=max_input_bytes, measure=measure or measure_here,
-                                         on_artifact=uploads.add, caches=caches, limits=limits)
+                                         on_artifact=uploads.add, caches=caches, limits=limits,
+                                         labels=job["spec"].get("labels"))
             for side, key in inputs.keys.items():  # name the stored object, not the worker's temporary copy
                 summary["inputs"][side]["path"] = f"{store.url}/{key}"
             (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))

@@ -6,6 +6,7 @@ the OBJ, GLB and preview carry the legend inside themselves as well.
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -13,11 +14,12 @@ import numpy as np
 
 from services.media import content_type
 from services.picture.glb import write_glb
-from services.picture.legend import legend_quads, write_caption_texture, write_legend_png
+from services.picture.legend import LegendGeometry, legend_quads, write_caption_texture, write_legend_png
 from services.picture.obj import write_obj
-from services.picture.plan import plan_picture
+from services.picture.plan import Picture, plan_picture
 from services.picture.ply import write_ply
 from services.picture.render import write_histograms, write_preview
+from services.picture.report import choose_callouts, write_report
 from services.presets import Preset
 from services.results import DirectionResult
 from services.surface.load import Surface
@@ -27,10 +29,13 @@ LEGEND, CAPTIONS = "legend.png", "legend_captions.png"
 
 def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference: Surface, actual: Surface,
                   results: dict[str, DirectionResult], vertex_distances: Callable[[str], np.ndarray],
-                  on_artifact: Callable[[Path], None] | None = None) -> list[dict]:
+                  on_artifact: Callable[[Path], None] | None = None, labels: dict[str, str] | None = None
+                  ) -> list[dict]:
     """Write the formats in ``preset.export.formats``; record what was written in ``summary["picture"]``.
 
     ``on_artifact`` is called with each file as soon as it is complete (the job service uploads it then).
+    ``labels`` (a job's) head the report. The callouts (``report.callouts``) go into the GLB and the report
+    and are listed in ``summary["picture"]["callouts"]``.
 
     Returns
     -------
@@ -58,6 +63,8 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
                               "excluded" if picture.any_excluded else None)
         wrote(out_dir / CAPTIONS)
     info = picture.info
+    callouts = (choose_callouts(results, preset, float(summary["scale"]["diagonal"]))
+                if {"glb", "report"} & set(formats) else [])
     if "obj" in formats:
         if info["obj"]["fits"]:
             info["obj"].update(write_obj(out_dir, picture, legend, CAPTIONS, info["obj"]["transparency"]))
@@ -72,7 +79,7 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
                 info["ply"][part.role] = write_ply(out_dir / f"{part.role}.ply", picture, part, LEGEND)
                 wrote(out_dir / f"{part.role}.ply")
     if "glb" in formats:
-        info["glb"] = write_glb(out_dir / "scene.glb", picture, legend, out_dir / CAPTIONS, LEGEND)
+        info["glb"] = write_glb(out_dir / "scene.glb", picture, legend, out_dir / CAPTIONS, LEGEND, callouts)
         wrote(out_dir / "scene.glb")
     if "png" in formats:
         write_preview(out_dir / "preview.png", picture, _title(summary, preset), out_dir / LEGEND,
@@ -81,11 +88,33 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
     if "histogram" in formats:
         wrote(*write_histograms(out_dir / "histogram", summary, picture, info["glyphs"]["directions"]
                                 or list(results)))
+    if "report" in formats:
+        paths, info["report"] = _report(out_dir, summary, preset, picture, legend, callouts, labels,
+                                        info["glyphs"]["directions"] or list(results))
+        wrote(*paths)
+    if callouts:
+        info["callouts"] = [c.as_dict() for c in callouts]
     if info["glyphs"]["written"] < info["glyphs"]["requested_per_direction"] * len(info["glyphs"]["directions"]):
         summary.setdefault("warnings", []).append("fewer glyphs than asked: " + "; ".join(info["glyphs"]["reasons"]))
     info["legend"] = LEGEND
     summary["picture"] = info
     return [{"name": p.name, "size": p.stat().st_size, "content_type": content_type(p.name)} for p in written]
+
+
+def _report(out_dir: Path, summary: dict, preset: Preset, picture: Picture, legend: LegendGeometry,
+            callouts: list, labels: dict[str, str] | None, directions: list[str]) -> tuple[list[Path], dict]:
+    """report.html and report.pdf; the HTML's 3D view is scene.glb (written here apart when not exported)."""
+    glb_path = out_dir / "scene.glb"
+    if glb_path.is_file() and "glb" in preset.export.formats:
+        glb = glb_path.read_bytes()
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            captions = Path(tmp, CAPTIONS)
+            write_caption_texture(captions, picture.scale, picture.text, "excluded" if picture.any_excluded else None)
+            write_glb(Path(tmp, "scene.glb"), picture, legend, captions, LEGEND, callouts)
+            glb = Path(tmp, "scene.glb").read_bytes()
+    return write_report(out_dir, summary, preset, picture, callouts, out_dir / LEGEND, glb, _title(summary, preset),
+                        labels, directions)
 
 
 def _title(summary: dict, preset: Preset) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -71,11 +72,13 @@ class _Glb:
         self.gltf.save_binary(str(path))
 
 
-def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png: Path, legend_name: str) -> dict:
+def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png: Path, legend_name: str,
+              callouts: Sequence = ()) -> dict:
     """One node per surface (a colour-coded one unwelded so each face keeps its colour step, as in the OBJ),
     the glyphs, and the legend (colour quads plus the caption texture). Custom attributes: ``_DISTANCE``
     (each vertex's distance), ``_FACE_DISTANCE`` (what its face is coloured by) and ``_EXCLUDED`` (1 where
-    the vertex has no distance)."""
+    the vertex has no distance). Each of ``callouts`` (:class:`services.picture.report.callouts.Callout`)
+    is an empty node ``callout_<number>`` at its point, its label, value and sample in the node's extras."""
     glb = _Glb()
     nodes = {}
     for part in picture.surfaces:
@@ -126,6 +129,11 @@ def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png:
     uv = np.column_stack([legend.caption_uv[:, 0], 1 - legend.caption_uv[:, 1]]).astype(np.float32)  # glTF: v down
     glb.mesh("legend_captions", legend.caption_vertices, None, np.array([[0, 1, 2], [0, 2, 3]]),
              material=glb.material("legend_captions", False, texture=0), extra={"TEXCOORD_0": (uv, gl.VEC2)})
+    for c in callouts:
+        glb.gltf.nodes.append(gl.Node(name=f"callout_{c.number}", translation=list(c.point),
+                                      extras={"label": c.text, "kind": c.kind, "name": c.name, "value": c.value,
+                                              "direction": c.direction, "sample": c.sample,
+                                              "normal": list(c.normal)}))
     glb.save(path, {"legend": legend_name, "range": [picture.scale.low, picture.scale.high],
                     "units": picture.text.units, "title": picture.text.title})
     return {"nodes": [n.name for n in glb.gltf.nodes]}

@@ -6,6 +6,7 @@ back to front, supersampled), so it needs neither OpenGL nor a display.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -104,7 +105,7 @@ def _wrap(parts: list[str], width: int) -> list[str]:
     return lines
 
 
-def _view(points: np.ndarray) -> np.ndarray:
+def _three_quarter(points: np.ndarray) -> np.ndarray:
     """A 3/4 view: rotate 35 degrees about y, then 20 degrees about x (y up, looking down -z)."""
     a, b = np.radians(-35), np.radians(20)
     ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
@@ -113,7 +114,28 @@ def _view(points: np.ndarray) -> np.ndarray:
 
 
 def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image.Image:
-    """The coloured scene (surfaces and glyphs) shaded, on white, as an RGB image."""
+    """The coloured scene (surfaces and glyphs) shaded, on white, as an RGB image (the 3/4 view)."""
+    return render_view(picture, size)[0]
+
+
+def render_view(picture: Picture, size: tuple[int, int] = (1000, 800), rotation: np.ndarray | None = None
+                ) -> tuple[Image.Image, Callable[[np.ndarray], np.ndarray]]:
+    """The scene seen along ``rotation`` and the map from scene points to the image's pixels.
+
+    Parameters
+    ----------
+    rotation : (3, 3) float, optional
+        Scene coordinates to view coordinates (x right, y up, z towards the viewer); default the 3/4 view.
+
+    Returns
+    -------
+    image : RGB image of ``size``
+    project : callable, (N, 3) scene points -> (N, 3) (x right, y down in pixels of the image, depth with
+        larger nearer)
+    """
+    def _view(points: np.ndarray) -> np.ndarray:
+        return points @ rotation.T if rotation is not None else _three_quarter(points)
+
     triangles: list[np.ndarray] = []
     colours: list[np.ndarray] = []
     surface: list[np.ndarray] = []
@@ -142,7 +164,7 @@ def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image
         offset_sign.append(np.zeros(len(faces)))  # glyphs: a plain depth test
     clouds = [p for p in picture.surfaces if p.faces is None]
     if not triangles and not clouds:
-        return Image.new("RGB", size, "white")
+        return Image.new("RGB", size, "white"), lambda points: np.zeros((len(points), 3))
     tri = _view(np.concatenate(triangles).reshape(-1, 3)).reshape(-1, 3, 3) if triangles else np.empty((0, 3, 3))
     rgba = np.concatenate(colours) if colours else np.empty((0, 4))
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -172,7 +194,12 @@ def render_image(picture: Picture, size: tuple[int, int] = (1000, 800)) -> Image
     pixels = rasterise(to_pixels(tri), rgba, (w, h), dots=to_pixels(dots), dot_rgb=dot_rgb,
                        dot_radius=1.5 * SUPERSAMPLE, surface=np.concatenate(surface) if surface else None,
                        depth_offset=depth_offset)
-    return Image.fromarray(pixels).resize(size, Image.Resampling.LANCZOS)
+
+    def project(points: np.ndarray) -> np.ndarray:
+        scene = np.asarray(points, dtype=float).reshape(-1, 3)
+        return to_pixels(_view(scene)) / np.array([SUPERSAMPLE, SUPERSAMPLE, 1])
+
+    return Image.fromarray(pixels).resize(size, Image.Resampling.LANCZOS), project
 
 
 def write_preview(path: Path, picture: Picture, title: str, legend_png: Path, verdict: dict | None = None) -> None:
