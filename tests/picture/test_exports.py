@@ -210,7 +210,7 @@ def decode(gltf: pygltflib.GLTF2, accessor_index: int) -> np.ndarray:
 def test_glb_read_by_pygltflib_has_vertex_colours_alpha_and_legend(runs, preset):
     run = runs[preset]
     gltf = pygltflib.GLTF2().load_binary(str(run.out / "scene.glb"))
-    nodes = {n.name: gltf.meshes[n.mesh] for n in gltf.nodes}
+    nodes = {n.name: gltf.meshes[n.mesh] for n in gltf.nodes if n.mesh is not None}  # callouts: empty nodes
     assert {"reference", "actual", "glyphs", "legend", "legend_captions"} <= set(nodes)
     actual = nodes["actual"].primitives[0]
     colours = decode(gltf, actual.attributes.COLOR_0)

@@ -233,3 +233,20 @@ def test_the_report_header_names_the_inputs_and_versions(job_run):
         assert summary["inputs"][side]["name"] in html
     assert f"numpy {summary['versions']['numpy']}" in html and "preset" in html and PART in html
     assert Path(job_run["out"] / "report.pdf").stat().st_size < 5_000_000
+
+
+def test_report_alone_and_without_weasyprint_still_writes_the_html(meshes_dir, tmp_path, monkeypatch):
+    """Only "report" asked (its GLB made apart), and no WeasyPrint: the HTML with its 3D view, and a warning."""
+    import sys
+
+    from services.pipeline import run_comparison
+
+    monkeypatch.setitem(sys.modules, "weasyprint", None)  # import weasyprint now raises ImportError
+    preset = resolve("tolerance", {"sampling": {"count": 3000}, "export": {"formats": ["report"]}})
+    summary = run_comparison(meshes_dir / "fandisk.obj", meshes_dir / "fandisk-20pct.obj", preset, tmp_path)
+    names = {a["name"] for a in summary["artifacts"]}
+    assert "report.html" in names and "report.pdf" not in names and "scene.glb" not in names
+    assert not (tmp_path / "report.pdf").exists() and not (tmp_path / "scene.glb").exists()
+    assert any(w.startswith("report.pdf not written: WeasyPrint is not installed") for w in summary["warnings"])
+    html = (tmp_path / "report.html").read_text()
+    assert 'src="data:model/gltf-binary;base64,' in html and html.count('class="hotspot') == 5

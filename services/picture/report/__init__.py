@@ -15,7 +15,7 @@ from services.picture.plan import Picture
 from services.picture.render import histogram_figure
 from services.picture.report.callouts import Callout, reference_point_callouts, worst_callouts
 from services.picture.report.html import Content, render_html
-from services.picture.report.pdf import write_pdf
+from services.picture.report.pdf import pdf_writer_missing, write_pdf
 from services.picture.report.sections import section_plots
 from services.picture.report.views import render_views
 from services.presets import Preset
@@ -35,7 +35,8 @@ def choose_callouts(results: dict[str, DirectionResult], preset: Preset, diagona
 def write_report(out_dir: Path, summary: dict, preset: Preset, picture: Picture, callouts: list[Callout],
                  legend_png: Path, glb: bytes | None, title: str, labels: dict[str, str] | None = None,
                  directions: list[str] | None = None) -> tuple[list[Path], dict]:
-    """Write ``report.html`` (with the live 3D view of ``glb``) and ``report.pdf``.
+    """Write ``report.html`` (with the live 3D view of ``glb``) and ``report.pdf`` (not where WeasyPrint is
+    missing: a warning in ``summary`` says so).
 
     Returns
     -------
@@ -53,10 +54,14 @@ def write_report(out_dir: Path, summary: dict, preset: Preset, picture: Picture,
                       sections=section_plots(picture, list(preset.report.sections)), glb=glb)
     html_path, pdf_path = out_dir / HTML_NAME, out_dir / PDF_NAME
     html_path.write_text(render_html(content, interactive=True), encoding="utf-8")
-    write_pdf(pdf_path, render_html(content, interactive=False))
+    missing = pdf_writer_missing()
+    if missing:  # the HTML report stands alone; the summary's warnings say why the PDF is not there
+        summary.setdefault("warnings", []).append(missing)
+    else:
+        write_pdf(pdf_path, render_html(content, interactive=False))
     info = {"views": {v.name: {"size": list(v.size),
                                "labels": [{"number": n, "anchor": list(v.anchors[n]), "box": list(v.boxes[n])}
                                           for n in v.boxes]} for v in content.views},
             "sections": [{"origin": list(sec.origin), "normal": list(sec.normal), "segments": sec.segments}
                          for sec in content.sections]}
-    return [html_path, pdf_path], info
+    return [html_path] + ([] if missing else [pdf_path]), info

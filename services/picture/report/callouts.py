@@ -56,7 +56,8 @@ class Callout:
         return f"{self.number}  {format_value(self.value)}"
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """As JSON holds it (lists for the triples), so a summary equals its file."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 def format_value(value: float) -> str:
@@ -73,7 +74,11 @@ def worst_callouts(results: dict[str, DirectionResult], count: int, radius: floa
     count : how many at most (fewer when every counted sample is within ``radius`` of a chosen one)
     radius : float, in the inputs' units
     """
-    names, rows, points, normals, values = [], [], [], [], []
+    names: list[np.ndarray] = []
+    rows: list[np.ndarray] = []
+    points: list[np.ndarray] = []
+    normals: list[np.ndarray] = []
+    values: list[np.ndarray] = []
     for r in results.values():
         kept = np.flatnonzero(r.kept)
         names.append(np.full(len(kept), len(names)))

@@ -75,7 +75,7 @@ def render_html(content: Content, interactive: bool) -> str:
     parts = [_header(content), _verdict(s)]
     if interactive and content.glb is not None:
         parts.append(_viewer(content))
-    parts += [_views(content), _callout_table(content.callouts), _histogram(content), _statistics(s)]
+    parts += [_callout_table(content.callouts), _views(content), _histogram(content), _statistics(s)]
     if s.get("regions"):
         parts.append(_regions(s["regions"]))
     alignment = s.get("alignment") or {}
@@ -176,7 +176,12 @@ def _views(content: Content) -> str:
     figures = "".join(f'<figure><img src="{data_uri(v.png, "image/png")}" alt="{escape(v.name)} view">'
                       f"<figcaption>{escape(v.name)}</figcaption></figure>" for v in content.views)
     legend = f'<figure class="legend"><img src="{data_uri(content.legend_png, "image/png")}" alt="legend"></figure>'
-    return f'<section class="views"><h2>Standard views</h2><div class="grid">{figures}{legend}</div></section>'
+    seen = {n for v in content.views for n in v.boxes}
+    unseen = [str(c.number) for c in content.callouts if c.number not in seen]
+    note = (f'<p class="note">Callouts facing away from all three views (see the table): {", ".join(unseen)}.</p>'
+            if unseen else "")
+    return (f'<section class="views"><h2>Standard views</h2><div class="grid">{figures}{legend}</div>{note}'
+            "</section>")
 
 
 def _callout_table(callouts: list[Callout]) -> str:

@@ -5,10 +5,21 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+MISSING = "report.pdf not written: WeasyPrint is not installed (pip install 'abstand[report]')"
+
+
+def pdf_writer_missing() -> str | None:
+    """Why no PDF can be written here (WeasyPrint or its Pango missing), or None when it can."""
+    try:
+        import weasyprint  # noqa: F401  (imported when needed: it pulls in Pango and fontTools)
+    except (ImportError, OSError) as exc:  # OSError: the package is there but Pango's library is not
+        return f"{MISSING}: {type(exc).__name__}: {str(exc)[:160]}"
+    return None
+
 
 def write_pdf(path: Path, html: str) -> None:
     """Lay ``html`` out on A4 pages and write the PDF; every resource is a data: URI, so nothing is fetched."""
-    from weasyprint import HTML  # imported when needed: it pulls in Pango and fontTools
+    from weasyprint import HTML
 
     # WeasyPrint logs each CSS property it does not know at WARNING: the screen-only rules are meant for browsers
     logging.getLogger("weasyprint").setLevel(logging.ERROR)

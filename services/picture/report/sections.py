@@ -90,7 +90,7 @@ def _section(picture: Picture, plane: SectionPlane) -> Section:
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=130)
-    return Section(tuple(plane.origin), tuple(plane.normal), buffer.getvalue(), counts)
+    return Section(plane.origin, plane.normal, buffer.getvalue(), counts)
 
 
 def _numbers(v: np.ndarray) -> str:

@@ -77,7 +77,8 @@ def render_one(name: str, rotation: np.ndarray, picture: Picture, callouts: list
     canvas.save(buffer, format="PNG")
     return View(name, buffer.getvalue(), canvas.size,
                 {c.number: (float(a[0]), float(a[1])) for c, a in zip(shown, anchors, strict=True)},
-                {c.number: tuple(float(v) for v in b) for c, b in zip(shown, boxes, strict=True)})
+                {c.number: (float(b[0]), float(b[1]), float(b[2]), float(b[3]))
+                 for c, b in zip(shown, boxes, strict=True)})
 
 
 def _text_size(font: ImageFont.FreeTypeFont, text: str) -> tuple[float, float]:
