@@ -19,12 +19,15 @@ import trimesh
 from PIL import Image
 
 from services import jobs
+from services.jobs.kinds import artifact_kind
 from services.jobs.storage import FileStorage
 from services.picture.report.callouts import format_value, overlaps, place_labels
 from services.presets import PresetError, builtin_names, json_schema, resolve
 
 PART = "FL-100 rev C"
 CHROMIUM = "/usr/bin/chromium"
+RECTS = ("[...document.querySelectorAll('model-viewer .hotspot')].map(h => { const r = h.getBoundingClientRect(); "
+         "return [r.left, r.top, r.right, r.bottom]; })")
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +58,8 @@ def test_the_job_stores_both_reports_as_artifacts(job_run):
     assert artifacts["report.html"]["content_type"] == "text/html"
     assert artifacts["report.pdf"]["content_type"] == "application/pdf"
     assert (job_run["out"] / "report.pdf").read_bytes().startswith(b"%PDF-")
+    # kept as records (the summary's lifetime), not as exports: the signed-off document outlives the 3D files
+    assert artifact_kind("report.pdf") == artifact_kind("report.html") == "records"
     html = (job_run["out"] / "report.html").read_text()
     assert "<model-viewer" in html and 'src="data:model/gltf-binary;base64,' in html
     # nothing is fetched: no http(s) reference in any src/href (the viewer's own code names URLs in strings)
@@ -212,6 +217,11 @@ def test_the_html_report_shows_its_3d_view_offline(job_run, tmp_path):
             page.wait_for_timeout(1000)
             shot = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB")).astype(int)
             hotspots = page.locator("model-viewer .hotspot").count()
+            # the labels of the 3D view are kept apart too, also once the camera has turned
+            rects = [page.evaluate(RECTS)]
+            page.evaluate("document.querySelector('model-viewer').cameraOrbit = '120deg 60deg auto'")
+            page.wait_for_timeout(1500)
+            rects.append(page.evaluate(RECTS))
         finally:
             browser.close()
     Image.fromarray(shot.astype(np.uint8)).save(tmp_path / "viewer.png")
@@ -223,6 +233,10 @@ def test_the_html_report_shows_its_3d_view_offline(job_run, tmp_path):
     assert drawn.mean() > 0.05, f"3D view blank? see {tmp_path / 'viewer.png'}"
     assert ((shot.max(axis=2) - shot.min(axis=2)) > 60).sum() > 200
     assert hotspots == len(job_run["summary"]["picture"]["callouts"])
+    for boxes in rects:
+        assert len(boxes) == hotspots and all(b[2] > b[0] and b[3] > b[1] for b in boxes)
+        for a, b in itertools.combinations(boxes, 2):
+            assert not overlaps(tuple(a), tuple(b)), (a, b)
 
 
 def test_the_report_header_names_the_inputs_and_versions(job_run):

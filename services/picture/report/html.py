@@ -43,7 +43,7 @@ figure.legend { width: 30%; } figcaption { text-align: center; font-size: 8pt; }
 section { break-inside: auto; } h2 { break-after: avoid; }
 model-viewer { width: 100%; height: 520px; background: #fafafa; border: 1px solid #ccc; }
 .hotspot { background: white; border: 2px solid #960000; border-radius: 3px; padding: 1px 4px; font-size: 12px;
-           white-space: nowrap; transform: translate(8px, -50%); }
+           white-space: nowrap; transform: translate(8px, calc(-50% + var(--shift, 0px))); }
 .hotspot.reference_point { border-color: #003ca0; } .hotspot:not([data-visible]) { opacity: 0.25; }
 .note { font-size: 8pt; color: #555; }
 """
@@ -83,10 +83,11 @@ def render_html(content: Content, interactive: bool) -> str:
         parts.append(_alignment(alignment))
     if content.sections:
         parts.append(_sections(content.sections))
-    script = _viewer_script() if interactive and content.glb is not None else ""
+    viewer = interactive and content.glb is not None
+    script = _viewer_script() if viewer else ""
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<title>{escape(content.title)}</title><style>{CSS}</style>{script}</head>"
-            f"<body>{''.join(parts)}</body></html>\n")
+            f"<body>{''.join(parts)}{DECLUTTER if viewer else ''}</body></html>\n")
 
 
 def _table(rows: list[list[str]], head: list[str] | None = None, cls: str = "") -> str:
@@ -147,6 +148,36 @@ def _verdict(s: dict) -> str:
              f"basis: {verdict.get('basis', 'samples')}; worst deviation {_number(verdict.get('worst_deviation'))}"]
     return (f'<section class="verdict"><h2>Verdict</h2><div class="stamp {escape(outcome)}">{escape(outcome.upper())}'
             f'</div><ul>{"".join(f"<li>{escape(x)}</li>" for x in lines)}</ul>{table}</section>')
+
+
+# The 3D view's labels kept apart as the camera turns: in callout order (the worst keeps its place), a label
+# overlapping one placed before it moves down below that one, as often as it takes.
+DECLUTTER = """<script>
+(() => {
+  const viewer = document.querySelector("model-viewer");
+  const overlap = (a, b) => a.l < b.r && b.l < a.r && a.t < b.b && b.t < a.b;
+  function declutter() {
+    const spots = [...viewer.querySelectorAll(".hotspot")];
+    spots.forEach(s => s.style.setProperty("--shift", "0px"));
+    const rects = spots.map(s => s.getBoundingClientRect());
+    const placed = [];
+    spots.forEach((s, i) => {
+      const r = rects[i];
+      let shift = 0;
+      for (let k = 0; k < placed.length + 1; k++) {
+        const box = {l: r.left, r: r.right, t: r.top + shift, b: r.bottom + shift};
+        const hit = placed.find(p => overlap(box, p));
+        if (!hit) break;
+        shift = hit.b - r.top + 2;
+      }
+      s.style.setProperty("--shift", shift + "px");
+      placed.push({l: r.left, r: r.right, t: r.top + shift, b: r.bottom + shift});
+    });
+  }
+  for (const event of ["load", "camera-change"]) viewer.addEventListener(event, () => requestAnimationFrame(declutter));
+  window.addEventListener("resize", () => requestAnimationFrame(declutter));
+})();
+</script>"""
 
 
 def _viewer(content: Content) -> str:
