@@ -117,6 +117,8 @@ def _header(content: Content) -> str:
     rows = [["part labels", escape(label_text)], ["preset", escape(s.get("preset", {}).get("name", ""))],
             ["scenario", escape(str(s.get("scenario", "")))], ["generated", escape(content.generated)],
             ["software", escape(", ".join(f"{k} {v}" for k, v in (s.get("versions") or {}).items()))]]
+    if s.get("warnings"):  # what the run itself said about its inputs and outputs belongs on the signed page
+        rows.append(["warnings", "<br>".join(escape(str(w)) for w in s["warnings"])])
     inputs = [[escape(role), escape(str(d.get("name") or Path(str(d.get("path", ""))).name)),
                f'<code>{escape(str(d.get("sha256", "")))}</code>', escape(str(d.get("format", ""))),
                _number(d.get("faces") or d.get("vertices"))]
