@@ -370,6 +370,34 @@ def direction_bounds(source, target, samples, distance: np.ndarray, status: np.n
     return out
 
 
+def widened(bounds: dict, by: float) -> dict:
+    """``bounds`` (:func:`direction_bounds`) of the distances to and from surfaces within ``by`` of those measured:
+    a CAD nominal's facets lie within the tessellation's deflection of its surface (both ways), so every
+    distance to (or from) the CAD surface is within ``by`` of the one to the facets. Each lower bound moves
+    down by ``by`` (those of |d| not below 0), each upper bound up; ``gap`` and ``certified`` follow, and
+    ``deflection`` says by how much. ``by`` 0 returns ``bounds`` as they are."""
+    if not by > 0:
+        return bounds
+    out = {**bounds, "deflection": by}
+
+    def pair(bound: dict, floor: float | None = None) -> dict:
+        low, high = bound["lower"], bound["upper"]
+        if low is not None:
+            low = low - by if floor is None else max(low - by, floor)
+        return {"lower": low, "upper": None if high is None else high + by}
+
+    out["max"] = pair(bounds["max"], 0.0)
+    if "min" in bounds:
+        out["min"] = pair(bounds["min"], 0.0)
+    if "signed" in bounds:
+        out["signed"] = {"max": pair(bounds["signed"]["max"]), "min": pair(bounds["signed"]["min"])}
+    top = out["max"]
+    out["gap"] = None if bounds.get("gap") is None or top["upper"] is None else top["upper"] - top["lower"]
+    out["certified"] = bool(bounds.get("certified") and bounds.get("epsilon") is not None
+                            and out["gap"] is not None and out["gap"] < bounds["epsilon"])
+    return out
+
+
 def hausdorff_bounds(forward: dict, backward: dict) -> dict:
     """Bounds of the (symmetric) Hausdorff distance, the larger of the two directed maxima."""
     lows = [b["max"]["lower"] for b in (forward, backward)]

@@ -19,7 +19,7 @@ import numpy as np
 from services import __version__
 from services.alignment.align import align
 from services.boundaries import on_surface_tolerance
-from services.certify import direction_bounds, hausdorff_bounds, plain_reason
+from services.certify import direction_bounds, hausdorff_bounds, plain_reason, widened
 from services.distance.engine import (
     BLOCK,
     DistanceResult,
@@ -45,9 +45,11 @@ from services.results import (
     DirectionResult,
 )
 from services.stages import Progress, no_progress
-from services.stats import direction_statistics, relative, symmetric_statistics, verdict
+from services.stats import direction_statistics, region_statistics, relative, symmetric_statistics, verdict
+from services.surface.cad import Tessellation, band_deflection
 from services.surface.load import DEFAULT_CACHE_BYTES, Surface, SurfaceCache, load_surface
 from services.surface.normals import vertex_normals
+from services.surface.repair import triangle_areas
 from services.surface.sampling import Samples, planned_count, sample_surface
 
 
@@ -255,7 +257,8 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
             caches.indexes.build_in_background(surface.vertices, surface.faces, signed=preset.distance.signed)
 
     for role, path in (("reference", reference), ("actual", actual)):
-        surfaces[role] = load_surface(path, max_bytes=max_bytes, max_elements=max_elements, cache=caches.surfaces)
+        surfaces[role] = load_surface(path, max_bytes=max_bytes, max_elements=max_elements, cache=caches.surfaces,
+                                      tessellation=tessellation(preset))
         if role == "reference" or not aligning:  # a moved actual's index is built once it is moved
             index_in_background(role)
     timings["loading"] = time.perf_counter() - clock
@@ -462,6 +465,24 @@ def kernels_compiled() -> bool | None:
         return None
 
 
+def tessellation(preset: Preset) -> Tessellation:
+    """How a CAD input is meshed under ``preset``: ``cad.deflection``, else a tenth of the tolerance band's
+    narrower side (``services.surface.cad.band_deflection``), else from the part's size."""
+    c = preset.cad
+    if c.deflection is not None:
+        return Tessellation(c.deflection, c.angular_deflection, "cad.deflection")
+    if preset.tolerance is not None:
+        band = band_deflection(preset.tolerance.lower, preset.tolerance.upper)
+        return Tessellation(band, c.angular_deflection, "tolerance")
+    return Tessellation(None, c.angular_deflection, "size")
+
+
+def deflection(surfaces: dict[str, Surface]) -> float:
+    """How far the distances may be from those to and from the CAD surfaces: the sum of the inputs'
+    tessellation deflections (0 without a CAD input)."""
+    return float(sum(s.report.get("cad", {}).get("deflection", 0.0) for s in surfaces.values()))
+
+
 def _roles(direction: str) -> tuple[str, str]:
     """(source, target) roles of a direction: samples of the source are measured against the target."""
     source, _, target = direction.partition("_to_")
@@ -542,11 +563,13 @@ def _bounds(comparison: Comparison, r: DirectionResult) -> dict:
         return found.distance, found.index
 
     p = comparison.preset
-    return direction_bounds(comparison.surfaces[source], comparison.surfaces[target], r.samples, r.result.distance,
-                            r.status, measure, signed=p.distance.signed, diagonal=comparison.scale["diagonal"],
-                            reason=plain_reason(p.distance), certify=p.statistics.certify,
-                            epsilon=p.statistics.certify_epsilon,
-                            band=p.tolerance if r.name == "actual_to_reference" else None)
+    found = direction_bounds(comparison.surfaces[source], comparison.surfaces[target], r.samples, r.result.distance,
+                             r.status, measure, signed=p.distance.signed, diagonal=comparison.scale["diagonal"],
+                             reason=plain_reason(p.distance), certify=p.statistics.certify,
+                             epsilon=p.statistics.certify_epsilon,
+                             band=p.tolerance if r.name == "actual_to_reference" else None)
+    # distances are exact to the facets: to a CAD surface, within its tessellation's deflection
+    return widened(found, deflection(comparison.surfaces))
 
 
 def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings: list[str],
@@ -587,7 +610,9 @@ def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings
             r.result.distance, r.status, r.samples.points, preset.tolerance, signed=preset.distance.signed,
             on_surface=scale["on_surface"], bounds=None if bounds is None else bounds[r.name],
             area_weighted=r.samples.face >= 0, confidence=preset.statistics.confidence,
+            deflection=deflection(surfaces),
         )
+    summary["regions"] = _regions(results, surfaces, preset, scale, summary.get("verdict"))
     # "name": the file as its user knows it (the service names its local copies after the uploaded files)
     summary["inputs"] = {role: dict(s.report, name=Path(s.path).name) for role, s in surfaces.items()}
     summary["samples"] = {
@@ -598,6 +623,30 @@ def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings
     summary["versions"] = _versions()
     summary["warnings"] = warnings
     return summary
+
+
+def _regions(results: dict[str, DirectionResult], surfaces: dict[str, Surface], preset: Preset, scale: dict,
+             whole: dict | None) -> list[dict] | None:
+    """The summary's ``regions`` (``services.stats.region_statistics``), None without regions of the reference
+    (or with ``regions: false``). A sample of actual_to_reference is in the region of its partner triangle
+    (its closest point on the reference), one of reference_to_actual in that of the triangle it lies on."""
+    reference = surfaces["reference"]
+    if not preset.regions or reference.regions is None or reference.region_names is None or reference.faces is None:
+        return None
+    names = reference.region_names
+    areas = np.bincount(reference.regions, weights=triangle_areas(reference.vertices, reference.faces),
+                        minlength=len(names))
+    region, distance, status = {}, {}, {}
+    for name, r in results.items():
+        triangle = r.result.index if name == "actual_to_reference" else r.samples.face
+        if name == "actual_to_reference" and preset.distance.mode != "surface":
+            triangle = np.full(len(r.status), -1)  # partners are samples, not triangles: no region to name
+        region[name] = np.where(triangle >= 0, reference.regions[np.maximum(triangle, 0)], -1)
+        distance[name], status[name] = r.result.distance, r.status
+    return region_statistics(names, areas, region, distance, status, signed=preset.distance.signed,
+                             tolerance=preset.tolerance, on_surface=scale["on_surface"],
+                             deflection=deflection(surfaces),
+                             confidence=preset.statistics.confidence, whole=whole)
 
 
 def _write_samples(out_dir: Path, r: DirectionResult) -> dict:

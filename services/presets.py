@@ -208,6 +208,16 @@ class Alignment(_Section):
         return self
 
 
+class Cad(_Section):
+    deflection: float | None = Field(
+        None, gt=0, description="Largest distance between a facet and the CAD surface when a STEP or IGES nominal "
+        "is tessellated, in its units (millimetres); null = a tenth of the tolerance band's narrower side, else "
+        "1e-4 of the part's bounding-box diagonal. The verdict's bounds are widened by it.")
+    angular_deflection: float = Field(
+        20.0, gt=0, le=90, description="Largest angle (degrees) between the normals of neighbouring facets of a "
+        "tessellated CAD nominal.")
+
+
 # --- visual sections (owned by the picture: services/visual, services/export) -------------------------
 
 
@@ -311,6 +321,9 @@ class Preset(_Section):
     histogram: Histogram = Field(default_factory=Histogram)
     tolerance: Tolerance | None = None
     alignment: Alignment = Field(default_factory=Alignment)
+    cad: Cad = Field(default_factory=Cad)
+    regions: bool = Field(True, description="Figures per region of the reference (CAD faces, OBJ groups, a PLY "
+                          "face property 'region') in the summary's regions, and the OBJ scene grouped by them.")
     color: Color = Field(default_factory=Color)
     transparency: Transparency = Field(default_factory=Transparency)
     glyphs: Glyphs = Field(default_factory=Glyphs)

@@ -166,7 +166,7 @@ def relative(values: dict, diagonal: float) -> dict:
 def verdict(
     distance: np.ndarray, status: np.ndarray, points: np.ndarray, tolerance: Tolerance, *, signed: bool,
     on_surface: float = 0.0, bounds: dict | None = None, area_weighted: np.ndarray | None = None,
-    confidence: float = 0.95,
+    confidence: float = 0.95, deflection: float = 0.0,
 ) -> dict:
     """Pass/fail of the kept samples against the closed tolerance band [lower, upper] (signed when the
     distances are); a sample exactly on either edge is in tolerance, one within ``on_surface`` of zero
@@ -174,7 +174,9 @@ def verdict(
 
     ``pass`` is the samples' verdict (as before); ``outcome`` (:func:`outcome`) says whether it is certain,
     from the direction's certified ``bounds`` (``services.certify.direction_bounds``) and the share's
-    ``confidence`` interval over the ``area_weighted`` samples ((N,) bool; None: all of them)."""
+    ``confidence`` interval over the ``area_weighted`` samples ((N,) bool; None: all of them). The distances
+    may be off by up to ``deflection`` (a CAD nominal's tessellation, ``bounds`` already widened by it): a
+    sample outside the band by no more than that decides nothing."""
     keep = status == KEPT
     values, where = distance[keep], points[keep]
     if len(values) == 0:
@@ -189,7 +191,8 @@ def verdict(
     excess = np.maximum(deviation - tolerance.upper, tolerance.lower - deviation)
     worst = int(np.argmax(excess))
     weighted = inside[area_weighted[keep]] if area_weighted is not None else inside
-    certainty = outcome(tolerance, signed=signed, bounds=bounds, sampled_out=bool(not inside.all()),
+    sampled_out = bool(np.any(excess > deflection))
+    certainty = outcome(tolerance, signed=signed, bounds=bounds, sampled_out=sampled_out,
                         inside=int(np.count_nonzero(weighted)), count=len(weighted), confidence=confidence)
     return {
         **certainty,
@@ -282,6 +285,10 @@ def _decide_bounds(bounds: dict | None, top: float | None, bottom: float | None)
         reason = None if bounds is None else bounds.get("reason")
         return ("every sample is in the band, but the surface between them has no certified bound"
                 + (f" ({reason})" if reason else "") + ": it cannot be decided so")
+    if bounds.get("deflection"):
+        return (f"every sample is in the band (or outside it by less than the CAD tessellation's deflection), but "
+                f"the bounds [{bottom:.6g}, {top:.6g}], widened by that deflection ({bounds['deflection']:.3g}), "
+                "reach outside it: a smaller cad.deflection (or statistics.certify) decides it")
     if not bounds.get("epsilon"):
         return (f"every sample is in the band, but the bounds [{bottom:.6g}, {top:.6g}] reach outside it: "
                 "statistics.certify refines them until they decide it (or more samples)")
@@ -290,3 +297,71 @@ def _decide_bounds(bounds: dict | None, top: float | None, bottom: float | None)
                 "band's edge lies within them: a smaller statistics.certify_epsilon decides it")
     return ("every sample is in the band, but the refinement stopped at its budget (services.certify.BUDGET exact "
             "distances) before the bounds decided it: the band's edge lies very near the true extreme")
+
+
+def region_statistics(names: list[str], areas: np.ndarray, region: dict[str, np.ndarray],
+                      distance: dict[str, np.ndarray], status: dict[str, np.ndarray], *, signed: bool,
+                      tolerance: Tolerance | None, on_surface: float = 0.0, deflection: float = 0.0,
+                      confidence: float = 0.95, whole: dict | None = None) -> list[dict]:
+    """The summary's ``regions``: per region of the reference, the figures of the samples measured there.
+
+    Parameters
+    ----------
+    names : list of str, the regions' names; ``areas`` (R,) their areas
+    region : direction -> (N,) int64, each sample's region (-1: none): actual_to_reference, the region of
+        the reference triangle its closest point is on; reference_to_actual, of the triangle it lies on
+    distance, status : direction -> (N,), the direction's results
+    signed : whether the distances are signed (``min``/``mean``/``max`` are then signed, else of |d|)
+    tolerance : the band; with one, ``share_in_tolerance`` and ``verdict`` (actual_to_reference's samples)
+    deflection : how far the distances may be off (a CAD nominal's tessellation): a sample outside the band
+        by no more decides nothing
+    whole : the run's ``verdict``; where its outcome is a pass by the bounds, every region passes so too
+
+    Returns
+    -------
+    list of dict, one per region in ``names``' order: name, area, count, min, mean, max, rms (of the
+    actual_to_reference samples), share_in_tolerance and verdict {pass, outcome, basis} (with a band), and
+    ``reference_to_actual`` {count, min, mean, max, rms} when that direction was measured.
+    """
+    out = []
+    for k, name in enumerate(names):
+        entry: dict = {"name": name, "area": float(areas[k])}
+        for direction in distance:
+            chosen = (region[direction] == k) & (status[direction] == KEPT)
+            values = distance[direction][chosen]
+            figures = _region_figures(values)
+            if direction == "actual_to_reference":
+                entry.update(figures)
+                if tolerance is not None:
+                    entry.update(_region_verdict(values, tolerance, signed, on_surface, deflection, confidence,
+                                                 whole))
+            else:
+                entry[direction] = figures
+        out.append(entry)
+    return out
+
+
+def _region_figures(values: np.ndarray) -> dict:
+    if len(values) == 0:
+        return {"count": 0, "min": None, "mean": None, "max": None, "rms": None}
+    return {"count": int(len(values)), "min": float(values.min()), "mean": float(values.mean()),
+            "max": float(values.max()), "rms": float(np.sqrt(np.mean(values**2)))}
+
+
+def _region_verdict(values: np.ndarray, tolerance: Tolerance, signed: bool, on_surface: float, deflection: float,
+                    confidence: float, whole: dict | None) -> dict:
+    """A region's share in the band and its verdict: the samples' (``pass``), and ``outcome`` from them alone
+    (no bounds per region) unless the whole surface passes by its bounds."""
+    if len(values) == 0:
+        return {"share_in_tolerance": None, "verdict": {"pass": None, "outcome": "indeterminate", "basis": None}}
+    deviation = snap_to_surface(values if signed else np.abs(values), on_surface)
+    excess = np.maximum(deviation - tolerance.upper, tolerance.lower - deviation)
+    inside = int(np.count_nonzero(excess <= 0))
+    share = inside / len(values)
+    if whole is not None and whole.get("outcome") == "pass" and whole.get("basis") == "bounds":
+        decided = {"outcome": "pass", "basis": "bounds"}
+    else:
+        found = outcome(tolerance, signed=signed, bounds=None, sampled_out=bool(np.any(excess > deflection)),
+                        inside=inside, count=len(values), confidence=confidence)
+        decided = {"outcome": found["outcome"], "basis": found["basis"]}
+    return {"share_in_tolerance": share, "verdict": {"pass": bool(share >= tolerance.min_share), **decided}}

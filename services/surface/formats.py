@@ -31,8 +31,9 @@ from urllib.parse import unquote
 import numpy as np
 
 from services.errors import MeshError
+from services.surface.cad import CAD_FORMATS, Tessellation
 
-MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf") + CAD_FORMATS
 CLOUD_FORMATS = ("xyz", "npy")
 
 
@@ -46,6 +47,9 @@ class RawSurface:
     units: str | None = None
     unreferenced: int = 0  # vertices the file lists but no face uses, already dropped by the parser
     warnings: list[str] = field(default_factory=list)
+    regions: np.ndarray | None = None  # (F,) int64 into region_names: the region of each face (None: no regions)
+    region_names: list[str] | None = None
+    cad: dict | None = None  # a CAD nominal's tessellation (services.surface.cad): deflection, faces, triangles
 
 
 def _check_declared(path: Path, count: int, max_elements: int | None) -> None:
@@ -254,7 +258,25 @@ def _read_obj_text(path: Path, data: bytes, max_elements: int | None) -> RawSurf
             _obj_resolve(path, corners[:, column], defined, corner_file_line, what)
     raw = _used_only(vertices, _fan(resolved, per_face))
     raw.warnings.extend(notes)
+    raw.regions, raw.region_names = _obj_regions(data, starts, ends, c0, c1, lines, per_face)
     return raw
+
+
+def _obj_regions(data: bytes, starts: np.ndarray, ends: np.ndarray, c0: np.ndarray, c1: np.ndarray,
+                 face_lines: np.ndarray, per_face: np.ndarray) -> tuple[np.ndarray | None, list[str] | None]:
+    """Each triangle's region: the name of the last ``g`` or ``o`` statement before its face's line (faces
+    before any are in ``default``, as the OBJ specification says); (None, None) when the file has neither."""
+    named = np.flatnonzero(((c0 == ord("g")) | (c0 == ord("o"))) & ((c1 == 32) | (c1 == 10)))
+    if len(named) == 0:
+        return None, None
+    names: dict[str, int] = {}
+    ids = np.array([names.setdefault(data[starts[i] + 1: ends[i]].decode("utf-8", "replace").strip() or "default",
+                                     len(names)) for i in named.tolist()], dtype=np.int64)
+    which = np.searchsorted(named, face_lines) - 1  # the statement each face line follows; -1: none yet
+    if np.any(which < 0):
+        ids = np.append(ids, names.setdefault("default", len(names)))
+    per_face_region = ids[which]  # which == -1 takes the appended "default"
+    return np.repeat(per_face_region, per_face - 2), list(names)
 
 
 def _obj_lines(data: bytes, a: np.ndarray, starts: np.ndarray, ends: np.ndarray, chosen: np.ndarray,
@@ -758,18 +780,40 @@ def _ply_surface(path: Path, elements: list[_PlyElement], values: dict[str, dict
         joined = np.full(len(strips.items) + len(strips.lengths), -1, dtype=np.int64)  # -1 between strips
         joined[np.arange(len(strips.items)) + np.repeat(np.arange(len(strips.lengths)), strips.lengths)] = strips.items
         faces.append(strips_to_triangles(joined))
+    regions = []
     if counts.get("face"):
         polygons = _ply_indices(path, values["face"], "face")
         few = np.flatnonzero(polygons.lengths < 3)
         if len(few):
             raise MeshError(path, f"face {few[0]:,} has {polygons.lengths[few[0]]} corners (at least 3)")
         faces.append(_fan(polygons.items, polygons.lengths))
+        region = values["face"].get(PLY_REGION)
+        if isinstance(region, np.ndarray) and region.dtype.kind in "iu":
+            regions.append(np.repeat(region.astype(np.int64), polygons.lengths - 2))
     if faces:
-        return RawSurface(vertices, np.concatenate(faces))
+        raw = RawSurface(vertices, np.concatenate(faces))
+        if regions:
+            raw.regions, raw.region_names = _ply_regions(regions[0], len(raw.faces))
+        return raw
     normals = None
     if all(isinstance(vertex.get(a), np.ndarray) for a in ("nx", "ny", "nz")):
         normals = np.column_stack([vertex[a] for a in ("nx", "ny", "nz")]).astype(np.float64)
     return RawSurface(vertices, None, normals)
+
+
+PLY_REGION = "region"  # an integer property of the face element: its value names the face's region
+
+
+def _ply_regions(values: np.ndarray, faces: int) -> tuple[np.ndarray, list[str]]:
+    """Regions from a PLY face property: ``region-<value>`` each (triangle strips, which come first and carry
+    no property, in ``tristrips``)."""
+    strips = faces - len(values)
+    distinct, ids = np.unique(values, return_inverse=True)
+    names = [f"region-{v}" for v in distinct.tolist()]
+    if strips:
+        ids = np.concatenate([np.full(strips, len(names)), ids])
+        names.append("tristrips")
+    return ids.astype(np.int64), names
 
 
 def _ply_indices(path: Path, element: dict, name: str) -> _PlyList:
@@ -1167,8 +1211,24 @@ READERS = {
 }
 
 
-def read_surface(path: Path, data: bytes, fmt: str, max_elements: int | None = None) -> RawSurface:
-    """Parse ``data`` (the bytes of ``path``) as format ``fmt`` (a key of ``READERS``)."""
+def _read_cad(fmt: str):
+    def read(path: Path, data: bytes, max_elements: int | None, tessellation: Tessellation | None = None):
+        from services.surface.cad import read_cad  # Open CASCADE is imported only when a CAD file is read
+
+        return read_cad(path, data, fmt, max_elements, tessellation)
+
+    return read
+
+
+READERS.update({fmt: _read_cad(fmt) for fmt in CAD_FORMATS})
+
+
+def read_surface(path: Path, data: bytes, fmt: str, max_elements: int | None = None,
+                 tessellation: Tessellation | None = None) -> RawSurface:
+    """Parse ``data`` (the bytes of ``path``) as format ``fmt`` (a key of ``READERS``); a CAD format is
+    tessellated as ``tessellation`` says (default: ``services.surface.cad.Tessellation()``)."""
+    if fmt in CAD_FORMATS:
+        return READERS[fmt](path, data, max_elements, tessellation)
     return READERS[fmt](path, data, max_elements)
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from services.errors import MeshError
+from services.surface.cad import CAD_FORMATS, Tessellation
 from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface, read_surface
 from services.surface.normals import estimate_normals
 from services.surface.repair import clean_mesh, mesh_topology, signed_volume, triangle_areas
@@ -48,6 +49,10 @@ class Surface:
         Unit normals of a point cloud (from the file, else estimated); None for a mesh.
     report : dict
         JSON-serialisable checks and warnings (see ``load_surface``).
+    regions : (F,) int64 or None
+        A mesh's region of each face, into ``region_names`` (CAD faces, OBJ groups, a PLY face property);
+        None: the file defines none.
+    region_names : list of str or None
     """
 
     path: str
@@ -55,6 +60,8 @@ class Surface:
     faces: np.ndarray | None
     point_normals: np.ndarray | None = None
     report: dict = field(default_factory=dict)
+    regions: np.ndarray | None = None
+    region_names: list[str] | None = None
 
     @property
     def is_point_cloud(self) -> bool:
@@ -86,7 +93,9 @@ class _Kept:
         report["path"] = str(path)
         faces = None if s.faces is None else s.faces.view()
         normals = None if s.point_normals is None else s.point_normals.view()
-        return Surface(str(path), s.vertices.view(), faces, normals, report)
+        regions = None if s.regions is None else s.regions.view()
+        names = None if s.region_names is None else list(s.region_names)
+        return Surface(str(path), s.vertices.view(), faces, normals, report, regions, names)
 
 
 class SurfaceCache:
@@ -126,8 +135,10 @@ class SurfaceCache:
         """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry."""
         faces = None if surface.faces is None else _frozen(surface.faces)
         normals = None if surface.point_normals is None else _frozen(surface.point_normals)
-        frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report)
-        kept = _Kept(frozen, sum(a.nbytes for a in (frozen.vertices, faces, normals) if a is not None))
+        regions = None if surface.regions is None else _frozen(surface.regions)
+        frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report, regions,
+                         surface.region_names)
+        kept = _Kept(frozen, sum(a.nbytes for a in (frozen.vertices, faces, normals, regions) if a is not None))
         with self._lock:
             if key is None or kept.nbytes > self.budget:
                 return kept
@@ -153,7 +164,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements: int | None = None,
-                 cache: SurfaceCache | None = None) -> Surface:
+                 cache: SurfaceCache | None = None, tessellation: Tessellation | None = None) -> Surface:
     """Read, check and minimally repair one surface file, or take it from the cache of loaded surfaces.
 
     Parameters
@@ -168,6 +179,8 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         Where loaded surfaces are kept by the sha256 of the file's bytes; default: none (parsed every
         time). A file with the same bytes as one loaded before is not parsed again, except with
         ``max_elements`` (the readers refuse by the counts a file declares, as they parse it).
+    tessellation : services.surface.cad.Tessellation, optional
+        How a CAD nominal (.step .stp .iges .igs) is meshed; default: ``Tessellation()``.
 
     Returns
     -------
@@ -177,7 +190,8 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         removed {degenerate_faces, duplicate_faces, unreferenced_vertices, merged_vertices},
         boundary_edges, non_manifold_edges, watertight, consistently_oriented, outward, flipped,
         bbox {min, max, diagonal}, area, units, normals (clouds: "file" | "estimated" | "none": too few points
-        to estimate them, NaN) and warnings.
+        to estimate them, NaN), regions (how many the file defines; None: none), a CAD nominal's ``cad``
+        (its tessellation: deflection, requested, from, angular_deflection, faces, triangles) and warnings.
 
     Raises
     ------
@@ -196,6 +210,8 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
     digest = hashlib.sha256(data).hexdigest()  # a small share of any parse (bench/README.md, "Loading")
     cache = SurfaceCache(0) if cache is None else cache
     key = (digest, fmt) if fmt not in UNCACHEABLE else None
+    if key is not None and fmt in CAD_FORMATS:  # the same file meshed otherwise is another surface
+        key = (digest, f"{fmt}:{(tessellation or Tessellation()).key}")
     # with max_elements the file is parsed: its readers refuse by the counts the file declares, before parsing
     kept = cache.get(key) if max_elements is None else None
     if kept is not None:
@@ -205,7 +221,7 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         # the checks below do not say better
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
-            raw = read_surface(path, data, fmt, max_elements)
+            raw = read_surface(path, data, fmt, max_elements, tessellation)
     except MeshError:
         raise
     except MemoryError:  # typically a corrupt header declaring billions of elements
@@ -270,7 +286,8 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError(path, f"faces refer to vertices outside 0..{len(vertices) - 1}")
     _check_finite(path, vertices, "vertices")
-    vertices, faces, removed = clean_mesh(vertices, faces)
+    vertices, faces, removed, kept = clean_mesh(vertices, faces)
+    regions = None if raw.regions is None else raw.regions[kept]
     removed["unreferenced_vertices"] += raw.unreferenced
     if len(faces) == 0:
         raise MeshError(path, f"all {removed['degenerate_faces']:,} faces are degenerate (zero area)")
@@ -281,7 +298,7 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
     if closed and topology["consistently_oriented"]:
         volume = signed_volume(vertices, faces)
         if volume < 0:
-            faces, flipped, volume = faces[:, ::-1].copy(), True, -volume
+            faces, flipped, volume = faces[:, ::-1].copy(), True, -volume  # each face in its place
             messages.append(
                 "inward-facing normals: the closed mesh was oriented inward (negative volume); its faces "
                 "were flipped so that outside is positive"
@@ -313,9 +330,12 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
         area=float(triangle_areas(vertices, faces).sum()),
         units=raw.units,
         normals=None,
+        regions=None if raw.region_names is None else len(raw.region_names),
         warnings=messages,
     )
-    return Surface(str(path), vertices, faces, None, report)
+    if raw.cad is not None:
+        report["cad"] = raw.cad
+    return Surface(str(path), vertices, faces, None, report, regions, raw.region_names)
 
 
 def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
@@ -362,6 +382,7 @@ def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
         area=None,
         units=raw.units,
         normals=source,
+        regions=None,
         warnings=messages,
     )
     return Surface(str(path), points, None, normals, report)

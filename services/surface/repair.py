@@ -18,7 +18,7 @@ def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0), axis=1)
 
 
-def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
     """Repairs that change no geometry.
 
     Drops vertices no face uses, merges vertices at identical positions, drops degenerate faces
@@ -35,6 +35,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     vertices : (V', 3) float64
     faces : (F', 3) int64, in the input's order
     removed : dict of counts: unreferenced_vertices, merged_vertices, degenerate_faces, duplicate_faces
+    kept : (F',) int64, ascending: which input face each output face is (per-face data follows with it)
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -49,9 +50,10 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     longest = np.max([np.einsum("ij,ij->i", e, e) for e in (v1 - v0, v2 - v1, v0 - v2)], axis=0)
     degenerate = repeated | (cross <= DEGENERATE_RATIO * longest)
     faces = faces[~degenerate]
+    kept = np.flatnonzero(~degenerate)
     first, _ = first_occurrences(np.sort(faces, axis=1))
     duplicate = len(faces) - len(first)
-    faces = faces[first]
+    faces, kept = faces[first], kept[first]
     vertices, faces, orphaned = _drop_unused(vertices, faces)
     removed = {
         "degenerate_faces": int(degenerate.sum()),
@@ -59,7 +61,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
         "unreferenced_vertices": int(unreferenced + orphaned),
         "merged_vertices": int(merged),
     }
-    return vertices, faces, removed
+    return vertices, faces, removed, kept
 
 
 def first_occurrences(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
