@@ -1,5 +1,6 @@
 """Wavefront OBJ + MTL in the subset every importer reads: no vertex colours, one material per colour step
-and opacity, faces grouped (``g``) by role and histogram bin, the legend built from the same materials."""
+and opacity, faces grouped (``g``) by role and histogram bin and, where the surface has regions (CAD faces,
+OBJ groups, a PLY face property), by region too, the legend built from the same materials."""
 
 from __future__ import annotations
 
@@ -64,8 +65,8 @@ def write_obj(out_dir: Path, picture: Picture, legend: LegendGeometry, caption_p
         base = w.add_vertices(part.vertices)
         alpha = np.ones(len(part.faces)) if mode == "none" else part.face_alpha
         translucent = (alpha > 0) & (alpha < 1)
-        for g in np.unique(part.face_group):
-            in_group = part.face_group == g
+        for g, group_name in _face_groups(part):
+            in_group = g
             for step in np.unique(part.face_step[in_group]):
                 for a in np.unique(alpha[in_group & (part.face_step == step)]):
                     chosen = in_group & (part.face_step == step) & (alpha == a)
@@ -74,10 +75,10 @@ def write_obj(out_dir: Path, picture: Picture, legend: LegendGeometry, caption_p
                     if mode == "wireframe" and translucent[chosen].all():
                         quad_vertices, quads, _ = edge_quads(part.vertices, part.faces[chosen], alpha[chosen])
                         name = material(int(step), 1.0, picture.scale.colors)
-                        w.add_faces(part.groups[g], name, quads + w.add_vertices(quad_vertices))
+                        w.add_faces(group_name, name, quads + w.add_vertices(quad_vertices))
                     else:
                         name = material(int(step), float(a), picture.scale.colors)
-                        w.add_faces(part.groups[g], name, part.faces[chosen] + base)
+                        w.add_faces(group_name, name, part.faces[chosen] + base)
 
     glyphs = picture.glyphs
     if len(glyphs.start):
@@ -126,6 +127,16 @@ def write_obj(out_dir: Path, picture: Picture, legend: LegendGeometry, caption_p
     return {"groups": counts, "material_triangles": dict(triangles),
             "materials": sorted(materials) + [CAPTION_MATERIAL], "triangles": w.triangles,
             "vertices": w.count, "transparency": mode}
+
+
+def _face_groups(part) -> list[tuple[np.ndarray, str]]:
+    """(F,) bool of each group's faces and its ``g`` names: the role and histogram bin, and with regions the
+    region too (``g actual_bin03 region_top``: a face in both groups, as OBJ allows)."""
+    if part.face_region is None:
+        return [(part.face_group == g, part.groups[g]) for g in np.unique(part.face_group)]
+    count = len(part.regions)
+    key = part.face_group * count + part.face_region
+    return [(key == k, f"{part.groups[k // count]} region_{part.regions[k % count]}") for k in np.unique(key)]
 
 
 def _write_rows(f, row: str, array: np.ndarray) -> None:

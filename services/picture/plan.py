@@ -33,6 +33,7 @@ class PictureSurface:
     vertex_distance : (V,) float64, NaN where excluded or not coloured
     face_distance, face_alpha : (F,) float64; face_step : (F,) int64, -1 = single colour
     face_group : (F,) int64 into ``groups``
+    face_region : (F,) int64 into ``regions`` (names without white space), or None: the OBJ groups by them too
     """
 
     role: str
@@ -45,6 +46,8 @@ class PictureSurface:
     face_alpha: np.ndarray
     face_group: np.ndarray
     groups: list[str]
+    face_region: np.ndarray | None = None
+    regions: list[str] | None = None
 
 
 @dataclass
@@ -141,6 +144,9 @@ def plan_picture(summary: dict, preset: Preset, reference: Surface, actual: Surf
                                               results[ROLE_DIRECTION[role]], on_surface))
         else:
             surfaces.append(_context_surface(role, surface, preset))
+        if preset.regions and surface.regions is not None and surface.region_names is not None:
+            surfaces[-1].face_region = surface.regions
+            surfaces[-1].regions = ["_".join(name.split()) or "unnamed" for name in surface.region_names]
     text = legend_text(summary, preset, scale, faces=any(p.coloured and p.faces is not None for p in surfaces))
     picture = Picture(surfaces, scale, glyph_scale, single, _no_glyphs(), text)
     picture.info["obj"] = obj_info = _obj_faces(picture, preset)

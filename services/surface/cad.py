@@ -80,13 +80,17 @@ def read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None, tessel
     MeshError
         A file cut short, one Open CASCADE cannot read, one with no solid, shell or face.
     """
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.Interface import Interface_Static
+    _check_complete(path, data, fmt)  # before Open CASCADE is imported (seconds): a cut file is refused at once
+    try:
+        from OCP.IFSelect import IFSelect_RetDone
+        from OCP.Interface import Interface_Static
+    except ImportError:
+        raise MeshError(path, f"reading {_kind(fmt)} needs Open CASCADE: pip install 'abstand[cad]' "
+                              "(cadquery-ocp)") from None
 
     from services.surface.formats import RawSurface
 
     tessellation = tessellation or Tessellation()
-    _check_complete(path, data, fmt)
     Interface_Static.SetCVal_s("xstep.cascade.unit", "MM")
     reader = _reader(fmt)
     if reader.ReadFile(str(path)) != IFSelect_RetDone:

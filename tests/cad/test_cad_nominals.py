@@ -257,12 +257,19 @@ def test_cli_scan_to_cad_gives_per_region_figures_and_refuses_a_cut_step(nominal
     scene = (tmp_path / "out" / "scene.obj").read_text()
     for name in nominal.region_names:
         assert f" region_{name}\n" in scene
-    off = _cli("compare", "part.step", "scan.ply", "--preset", "tolerance", "--set", "regions=false",
-               "--set", f"cad.deflection={DEFLECTION}", "--out", "off", "--quiet", cwd=tmp_path)
-    assert off.returncode == 0, off.stderr
-    assert json.loads((tmp_path / "off" / "summary.json").read_text())["regions"] is None
     data = files["step"].read_bytes()
     (tmp_path / "cut.step").write_bytes(data[: len(data) * 2 // 3])
     refused = _cli("compare", "cut.step", "scan.ply", "--out", "bad", cwd=tmp_path)
     assert refused.returncode == 2
     assert len(refused.stderr.strip().splitlines()) == 1 and "cut short" in refused.stderr
+
+
+def test_regions_false_turns_them_off(files, tmp_path, nominal, surfaces):
+    match = match_regions(nominal.vertices, nominal.faces, nominal.regions, surfaces)
+    points, normals, _ = analytic_scan(nominal.vertices, nominal.faces, nominal.regions, surfaces, match, {}, 2000)
+    scan = write_cloud_ply(tmp_path / "scan.ply", points, normals)
+    preset = resolve("tolerance", {"regions": False, "cad": {"deflection": DEFLECTION}, "sampling": {"count": 2000},
+                                   "export": {"formats": ["obj"], "samples": False}})
+    summary = run_comparison(files["step"], scan, preset, tmp_path / "out")
+    assert summary["regions"] is None
+    assert "region_" not in (tmp_path / "out" / "scene.obj").read_text()
