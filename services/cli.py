@@ -24,7 +24,8 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_FAIL = 0, 1, 2, 3
 EXIT_CLOSED_PIPE = 141  # 128 + SIGPIPE: what a Unix tool whose reader went away ends with
 EXIT_CODES = ("exit codes: 0 done (verdict PASS, or no verdict), 1 internal error, 2 bad input or preset, "
               "3 verdict FAIL (tolerance preset)")
-INPUT_FORMATS = ("inputs: meshes .obj .ply .stl .off .glb .gltf; the actual may also be a point cloud "
+INPUT_FORMATS = ("inputs: meshes .obj .ply .stl .off .glb .gltf, CAD .step .stp .iges .igs (tessellated: "
+                 "cad.deflection); the actual may also be a point cloud "
                  "(.ply without faces, .xyz, .npy)")
 SERVICE_EXTRA = "pip install 'abstand[service]'"
 # what each service command imports first; a module of the extra missing later is caught as well

@@ -65,6 +65,7 @@ def check_input_file(source: BinaryIO, name: str) -> None:
         one with no usable vertices or faces, coordinates that are not 3 finite numbers, or faces naming
         vertices that do not exist.
     """
+    from services.surface.cad import CAD_FORMATS, check_complete
     from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, read_surface
 
     fmt = PurePosixPath(name).suffix.lower().lstrip(".")
@@ -79,6 +80,9 @@ def check_input_file(source: BinaryIO, name: str) -> None:
     data = source.read()
     source.seek(0)
     if fmt == "gltf":  # its buffers are other files that an upload cannot bring: it is read when the job runs
+        return
+    if fmt in CAD_FORMATS:  # Open CASCADE is not loaded here: the job tessellates it; a cut file is refused now
+        check_complete(Path(name), data, fmt)
         return
     try:
         with warnings.catch_warnings():

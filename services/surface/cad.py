@@ -80,7 +80,7 @@ def read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None, tessel
     MeshError
         A file cut short, one Open CASCADE cannot read, one with no solid, shell or face.
     """
-    _check_complete(path, data, fmt)  # before Open CASCADE is imported (seconds): a cut file is refused at once
+    check_complete(path, data, fmt)  # before Open CASCADE is imported (seconds): a cut file is refused at once
     try:
         from OCP.IFSelect import IFSelect_RetDone
         from OCP.Interface import Interface_Static
@@ -127,7 +127,7 @@ def _kind(fmt: str) -> str:
     return "STEP" if fmt in STEP_FORMATS else "IGES"
 
 
-def _check_complete(path: Path, data: bytes, fmt: str) -> None:
+def check_complete(path: Path, data: bytes, fmt: str) -> None:
     """Refuse a file cut short: Open CASCADE reads what it can of one, and a part with faces missing would be
     measured as a part with holes."""
     tail = data[-4096:].rstrip()
