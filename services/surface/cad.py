@@ -18,7 +18,7 @@ every read): the vertices are in millimetres, whatever unit the file declares.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,19 @@ class Tessellation:
         return f"{self.deflection!r}:{self.angular_deflection!r}"
 
 
+@dataclass
+class Tessellated:
+    """A CAD nominal meshed: vertices (V, 3) float64 in millimetres, faces (F, 3) int64, regions (F,) int64 into
+    region_names, ``cad`` (the summary's ``inputs.<role>.cad``) and warnings."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    regions: np.ndarray
+    region_names: list[str]
+    cad: dict
+    warnings: list[str] = field(default_factory=list)
+
+
 def band_deflection(lower: float, upper: float) -> float:
     """The default deflection under a tolerance band [lower, upper]: a tenth of its narrower side (of its width
     when both edges have one sign), so that the facets move no distance by more than a tenth of the band."""
@@ -64,16 +77,17 @@ def band_deflection(lower: float, upper: float) -> float:
     return side / 10.0
 
 
-def read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None, tessellation: Tessellation | None):
+def read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None,
+             tessellation: Tessellation | None) -> Tessellated:
     """Read a STEP or IGES file and tessellate it.
 
     Returns
     -------
-    RawSurface
-        vertices (V, 3) float64 in millimetres (each face's own nodes; shared edges meet at identical
-        positions, merged by the loader), faces (F, 3) int64 wound with the face's orientation, regions (F,)
-        int64, region_names, units "millimeters", and ``cad``: {deflection (the largest a face's mesh
-        achieved, or the requested one if larger), requested, from, angular_deflection, faces, triangles}.
+    Tessellated
+        vertices in millimetres (each face's own nodes; shared edges meet at identical positions, merged by
+        the loader), faces wound with the face's orientation, a region per B-rep face, and ``cad``:
+        {deflection (the largest a face's mesh achieved, or the requested one if larger), requested, from,
+        angular_deflection, faces, triangles}.
 
     Raises
     ------
@@ -87,8 +101,6 @@ def read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None, tessel
     except ImportError:
         raise MeshError(path, f"reading {_kind(fmt)} needs Open CASCADE: pip install 'abstand[cad]' "
                               "(cadquery-ocp)") from None
-
-    from services.surface.formats import RawSurface
 
     tessellation = tessellation or Tessellation()
     Interface_Static.SetCVal_s("xstep.cascade.unit", "MM")
@@ -114,13 +126,10 @@ def read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None, tessel
     if max_elements is not None and len(vertices) + len(triangles) > max_elements:
         raise MeshError(path, f"the tessellation has {len(vertices) + len(triangles):,} vertices + faces, over "
                               f"the limit of {max_elements:,} (a larger cad.deflection makes fewer)")
-    raw = RawSurface(vertices, triangles, units="millimeters", regions=regions, region_names=names)
-    raw.cad = {"deflection": max(achieved, requested), "requested": requested, "from": source,
-               "angular_deflection": tessellation.angular_deflection, "faces": len(faces),
-               "triangles": len(triangles)}
-    if missing:
-        raw.warnings.append(f"{missing:,} of {len(faces):,} CAD faces could not be tessellated and are missing")
-    return raw
+    info = {"deflection": max(achieved, requested), "requested": requested, "from": source,
+            "angular_deflection": tessellation.angular_deflection, "faces": len(faces), "triangles": len(triangles)}
+    notes = [f"{missing:,} of {len(faces):,} CAD faces could not be tessellated and are missing"] if missing else []
+    return Tessellated(vertices, triangles, regions, names, info, notes)
 
 
 def _kind(fmt: str) -> str:

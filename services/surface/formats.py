@@ -2,7 +2,9 @@
 
 OBJ, PLY (ASCII and binary, faces and triangle strips), STL (ASCII and binary) and OFF are parsed here in
 whole-array passes; glTF/GLB scenes go through trimesh (flattened with their node transforms) after their
-declared byte layout is checked; point clouds come from PLY files without faces, XYZ text or NPY arrays.
+declared byte layout is checked; STEP and IGES are tessellated through Open CASCADE (``services.surface.cad``);
+point clouds come from PLY files without faces, XYZ text or NPY arrays. Regions (a face's named set): OBJ
+``g``/``o`` statements, a PLY face property ``region``, a CAD file's B-rep faces.
 Every count a file declares is held to what follows it: a body with fewer or more elements than its
 header says, a row with fewer or more values than its properties, a face with fewer corners than its
 count, or bytes after the last element are refused, never read as far as they go (a file cut short would
@@ -1215,7 +1217,9 @@ def _read_cad(fmt: str):
     def read(path: Path, data: bytes, max_elements: int | None, tessellation: Tessellation | None = None):
         from services.surface.cad import read_cad  # Open CASCADE is imported only when a CAD file is read
 
-        return read_cad(path, data, fmt, max_elements, tessellation)
+        mesh = read_cad(path, data, fmt, max_elements, tessellation)
+        return RawSurface(mesh.vertices, mesh.faces, units="millimeters", warnings=mesh.warnings,
+                          regions=mesh.regions, region_names=mesh.region_names, cad=mesh.cad)
 
     return read
 

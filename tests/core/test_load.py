@@ -70,8 +70,8 @@ def test_a_truncated_binary_stl_says_what_the_header_promised(write, tmp_path):
 
 
 def test_an_unknown_extension_is_refused_listing_the_known_ones(write):
-    problem = refusal(write("part.step", "ISO-10303-21;\n"))
-    assert "'.step'" in problem and ".obj" in problem and ".npy" in problem
+    problem = refusal(write("part.dwg", "AC1032"))
+    assert "'.dwg'" in problem and ".obj" in problem and ".npy" in problem
 
 
 def test_nan_and_inf_coordinates_are_refused_with_their_count(write_obj, cube):
