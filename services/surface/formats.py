@@ -795,7 +795,7 @@ def _ply_surface(path: Path, elements: list[_PlyElement], values: dict[str, dict
     if faces:
         raw = RawSurface(vertices, np.concatenate(faces))
         if regions:
-            raw.regions, raw.region_names = _ply_regions(regions[0], len(raw.faces))
+            raw.regions, raw.region_names = _ply_regions(regions[0], sum(len(f) for f in faces))
         return raw
     normals = None
     if all(isinstance(vertex.get(a), np.ndarray) for a in ("nx", "ny", "nz")):
@@ -1213,18 +1213,20 @@ READERS = {
 }
 
 
-def _read_cad(fmt: str):
-    def read(path: Path, data: bytes, max_elements: int | None, tessellation: Tessellation | None = None):
-        from services.surface.cad import read_cad  # Open CASCADE is imported only when a CAD file is read
+def _read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None,
+              tessellation: Tessellation | None = None) -> RawSurface:
+    from services.surface.cad import read_cad  # Open CASCADE is imported only when a CAD file is read
 
-        mesh = read_cad(path, data, fmt, max_elements, tessellation)
-        return RawSurface(mesh.vertices, mesh.faces, units="millimeters", warnings=mesh.warnings,
-                          regions=mesh.regions, region_names=mesh.region_names, cad=mesh.cad)
-
-    return read
+    mesh = read_cad(path, data, fmt, max_elements, tessellation)
+    return RawSurface(mesh.vertices, mesh.faces, units="millimeters", warnings=mesh.warnings,
+                      regions=mesh.regions, region_names=mesh.region_names, cad=mesh.cad)
 
 
-READERS.update({fmt: _read_cad(fmt) for fmt in CAD_FORMATS})
+def _cad_reader(fmt: str):
+    return lambda path, data, max_elements: _read_cad(path, data, fmt, max_elements)
+
+
+READERS.update({fmt: _cad_reader(fmt) for fmt in CAD_FORMATS})  # with the default tessellation
 
 
 def read_surface(path: Path, data: bytes, fmt: str, max_elements: int | None = None,
@@ -1232,7 +1234,7 @@ def read_surface(path: Path, data: bytes, fmt: str, max_elements: int | None = N
     """Parse ``data`` (the bytes of ``path``) as format ``fmt`` (a key of ``READERS``); a CAD format is
     tessellated as ``tessellation`` says (default: ``services.surface.cad.Tessellation()``)."""
     if fmt in CAD_FORMATS:
-        return READERS[fmt](path, data, max_elements, tessellation)
+        return _read_cad(path, data, fmt, max_elements, tessellation)
     return READERS[fmt](path, data, max_elements)
 
 
