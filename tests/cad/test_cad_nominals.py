@@ -273,3 +273,24 @@ def test_regions_false_turns_them_off(files, tmp_path, nominal, surfaces):
     summary = run_comparison(files["step"], scan, preset, tmp_path / "out")
     assert summary["regions"] is None
     assert "region_" not in (tmp_path / "out" / "scene.obj").read_text()
+
+
+def test_an_upload_is_checked_without_open_cascade(files):
+    """The API process checks an uploaded STEP file's completeness only; Open CASCADE loads in the job."""
+    code = (
+        "import io, sys\n"
+        "from services.errors import MeshError\n"
+        "from services.jobs.inputs import check_input_file\n"
+        f"data = open({str(files['step'])!r}, 'rb').read()\n"
+        "check_input_file(io.BytesIO(data), 'part.step')\n"
+        "try:\n"
+        "    check_input_file(io.BytesIO(data[:1000]), 'part.step')\n"
+        "except MeshError as exc:\n"
+        "    print(exc)\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'OCP'))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": str(REPO)},
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    refused, modules = done.stdout.strip().splitlines()
+    assert "part.step" in refused and "cut short" in refused and modules == "[]"
