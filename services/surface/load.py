@@ -170,7 +170,8 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
     Parameters
     ----------
     path : str or Path
-        A mesh (.obj .ply .stl .off .glb .gltf) or a point cloud (.ply without faces, .xyz, .npy).
+        A mesh (.obj .ply .stl .off .glb .gltf), a CAD nominal (.step .stp .iges .igs, tessellated) or a point
+        cloud (.ply without faces, .xyz, .npy).
     max_bytes : int, optional
         Refuse files larger than this, before parsing.
     max_elements : int, optional

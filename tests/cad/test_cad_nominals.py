@@ -294,3 +294,17 @@ def test_an_upload_is_checked_without_open_cascade(files):
     assert done.returncode == 0, done.stderr
     refused, modules = done.stdout.strip().splitlines()
     assert "part.step" in refused and "cut short" in refused and modules == "[]"
+
+
+def test_the_cache_of_loaded_surfaces_keys_a_cad_file_on_its_tessellation_too(files):
+    from services.surface.load import SurfaceCache
+
+    cache = SurfaceCache(1 << 30)
+    fine, coarse = Tessellation(DEFLECTION), Tessellation(10 * DEFLECTION)
+    first = load_surface(files["step"], cache=cache, tessellation=fine)
+    again = load_surface(files["step"], cache=cache, tessellation=fine)
+    other = load_surface(files["step"], cache=cache, tessellation=coarse)
+    assert (cache.hits, cache.misses) == (1, 2)
+    assert np.array_equal(first.regions, again.regions) and again.region_names == first.region_names
+    assert not again.regions.flags.writeable
+    assert len(other.faces) < len(first.faces) and other.report["cad"]["requested"] == 10 * DEFLECTION

@@ -18,9 +18,9 @@ def parses(monkeypatch):
     seen = []
     real = load.read_surface
 
-    def counting(path, data, fmt, max_elements=None):
+    def counting(path, data, fmt, max_elements=None, tessellation=None):
         seen.append(path.name)
-        return real(path, data, fmt, max_elements)
+        return real(path, data, fmt, max_elements, tessellation)
 
     monkeypatch.setattr(load, "read_surface", counting)
     return seen
