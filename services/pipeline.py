@@ -49,6 +49,7 @@ from services.stats import direction_statistics, relative, symmetric_statistics,
 from services.surface.load import DEFAULT_CACHE_BYTES, Surface, SurfaceCache, load_surface
 from services.surface.normals import vertex_normals
 from services.surface.sampling import Samples, planned_count, sample_surface
+from services.surface.units import convert_units
 
 
 @dataclass
@@ -79,6 +80,7 @@ class Comparison:
     warnings : list of str, for the summary
     caches : Caches, where the engine's indexes are kept
     alignment : the summary's ``alignment`` block (``surfaces["actual"]`` is already in the reference frame)
+    units : the summary's ``units`` block (``surfaces["actual"]`` is already in the reference's unit)
     """
 
     preset: Preset
@@ -89,6 +91,7 @@ class Comparison:
     warnings: list[str]
     caches: Caches = field(default_factory=Caches, repr=False)
     alignment: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)
     _orders: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
@@ -256,8 +259,11 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
 
     for role, path in (("reference", reference), ("actual", actual)):
         surfaces[role] = load_surface(path, max_bytes=max_bytes, max_elements=max_elements, cache=caches.surfaces)
-        if role == "reference" or not aligning:  # a moved actual's index is built once it is moved
+        if role == "reference":  # the actual's index is built once it is in the reference's unit and frame
             index_in_background(role)
+    surfaces, units, unit_warnings = convert_units(surfaces, preset.units.reference, preset.units.actual)
+    if not aligning:
+        index_in_background("actual")
     timings["loading"] = time.perf_counter() - clock
     report("loading", 1.0)
     _check_normals_available(surfaces, preset, sources={s for s, _ in plan.values()}, targets=targets)
@@ -267,7 +273,7 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
     if aligning:
         timings["alignment"] = time.perf_counter() - clock
         index_in_background("actual")
-    warnings = _input_warnings(surfaces)
+    warnings = unit_warnings + _input_warnings(surfaces)
     clock = time.perf_counter()
     report("sampling", 0.0)
     needed = {source for source, _ in plan.values()}
@@ -299,7 +305,8 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
         if preset.distance.mode == "surface" and surfaces[target].is_point_cloud:
             warnings.append(f"{surfaces[target].path} is a point cloud: distances to it are to its nearest point, "
                             "not to a surface")
-    return Comparison(preset, surfaces, samples, names, _scale(surfaces, preset), warnings, caches, alignment)
+    return Comparison(preset, surfaces, samples, names, _scale(surfaces, preset), warnings, caches, alignment,
+                      units)
 
 
 def run_comparison(
@@ -385,6 +392,7 @@ def run_comparison(
     summary = _summarise(results, comparison.surfaces, comparison.samples, preset, comparison.scale,
                          comparison.warnings, bounds)
     summary["alignment"] = comparison.alignment
+    summary["units"] = comparison.units
     timings["statistics"] = time.perf_counter() - clock
     report("statistics", 1.0)
 

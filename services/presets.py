@@ -21,10 +21,12 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, fiel
 from services import limits as work_limits
 from services.alignment.rigid import AXES, rigidity_problem
 from services.errors import AbstandInputError, PresetError
+from services.surface.units import UNIT_NAMES
 
 PRESET_VERSION: Final = 1
 # Counts are integers as written: lax validation would take the JSON float 1e12 (or 200000.0) as an int.
 Int = Annotated[int, Strict()]
+UnitName = Literal[UNIT_NAMES]  # length units: short names and long spellings
 
 
 class _Section(BaseModel):
@@ -297,6 +299,15 @@ class Export(_Section):
                           "the summary and verdict turns this off.")
 
 
+class Units(_Section):
+    reference: UnitName | None = Field(
+        None, description="The reference's length unit where its file does not declare one (a unit contradicting "
+        "the file's is refused). Every length of the preset and the summary is in the reference's unit.")
+    actual: UnitName | None = Field(
+        None, description="The actual's length unit where its file does not declare one; an actual in another "
+        "unit than the reference is scaled into the reference's before alignment.")
+
+
 class Preset(_Section):
     """A fully resolved comparison preset."""
 
@@ -316,6 +327,7 @@ class Preset(_Section):
     glyphs: Glyphs = Field(default_factory=Glyphs)
     legend: Legend = Field(default_factory=Legend)
     export: Export = Field(default_factory=Export)
+    units: Units = Field(default_factory=Units)
 
     @model_validator(mode="after")
     def _tolerance_map(self) -> Preset:

@@ -302,8 +302,9 @@ def _glyphs(summary, preset, results, shown_dirs, glyph_scale, picture, face_bud
 
 
 def legend_text(summary: dict, preset: Preset, scale: ColorScale, faces: bool = True) -> LegendText:
-    """Title, units (the preset's, else the inputs' if they say, else 'input units') and sign convention."""
-    units = preset.legend.units
+    """Title, units (the preset's, else the summary's figures' (``units.figures``), else the inputs' if they say,
+    else 'input units') and sign convention."""
+    units = preset.legend.units or (summary.get("units") or {}).get("figures")
     if not units:
         inputs = [v for v in summary.get("inputs", {}).values() if isinstance(v, dict)]
         declared = {str(v["units"]) for v in inputs if v.get("units")}

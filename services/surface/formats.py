@@ -3,6 +3,8 @@
 OBJ, PLY (ASCII and binary, faces and triangle strips), STL (ASCII and binary) and OFF are parsed here in
 whole-array passes; glTF/GLB scenes go through trimesh (flattened with their node transforms) after their
 declared byte layout is checked; point clouds come from PLY files without faces, XYZ text or NPY arrays.
+3MF (``threemf``), XYZ/TXT with columns and PTS (``textclouds``), E57 and LAS/LAZ (``scanners``) have
+modules of their own, imported when such a file is read.
 Every count a file declares is held to what follows it: a body with fewer or more elements than its
 header says, a row with fewer or more values than its properties, a face with fewer corners than its
 count, or bytes after the last element are refused, never read as far as they go (a file cut short would
@@ -32,8 +34,8 @@ import numpy as np
 
 from services.errors import MeshError
 
-MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
-CLOUD_FORMATS = ("xyz", "npy")
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf", "3mf")
+CLOUD_FORMATS = ("xyz", "txt", "pts", "npy", "e57", "las", "laz")
 
 
 @dataclass
@@ -46,6 +48,8 @@ class RawSurface:
     units: str | None = None
     unreferenced: int = 0  # vertices the file lists but no face uses, already dropped by the parser
     warnings: list[str] = field(default_factory=list)
+    # per point of a cloud: "intensity" (V,) float32, "colors" (V, 3) uint8, where the file has them
+    point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _check_declared(path: Path, count: int, max_elements: int | None) -> None:
@@ -1109,17 +1113,27 @@ def _check_gltf_layout(path: Path, data: bytes, fmt: str) -> tuple[int, int]:
 
 
 def _read_xyz(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    first = next((line for line in data[:4096].splitlines() if line.strip() and not line.startswith(b"#")), b"")
-    delimiter = "," if b"," in first else None  # "x y z" and "x,y,z" are both common
-    try:
-        table = np.loadtxt(io.BytesIO(data), dtype=np.float64, comments="#", delimiter=delimiter, ndmin=2)
-    except ValueError as exc:  # loadtxt names the row: a row with fewer or more numbers, or a word
-        reason = str(exc).split(";")[0].strip().splitlines()[0] if str(exc).strip() else "not a table of numbers"
-        raise MeshError(path, f"not a table of numbers: {reason}") from None
-    raw = _cloud_from_table(path, table, "numbers per line")
-    if not data[-256:].rstrip(b" \t").endswith((b"\n", b"\r")):  # no counts declared: the one sign of a cut
-        raw.warnings.append("the file does not end with a line end: if it was cut short, points are missing")
-    return raw
+    from services.surface.textclouds import read_xyz  # (it builds on this module's text helpers)
+
+    return read_xyz(path, data, max_elements)
+
+
+def _read_pts(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
+    from services.surface.textclouds import read_pts
+
+    return read_pts(path, data, max_elements)
+
+
+def _read_scan(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
+    from services.surface.scanners import read_scan  # pye57 and laspy are imported when a scan is read
+
+    return read_scan(path, data, max_elements)
+
+
+def _read_3mf(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
+    from services.surface.threemf import read_3mf
+
+    return read_3mf(path, data, max_elements)
 
 
 def _read_npy(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
@@ -1162,8 +1176,14 @@ READERS = {
     "off": _read_off,
     "glb": _read_gltf,
     "gltf": _read_gltf,
+    "3mf": _read_3mf,
     "xyz": _read_xyz,
+    "txt": _read_xyz,
+    "pts": _read_pts,
     "npy": _read_npy,
+    "e57": _read_scan,
+    "las": _read_scan,
+    "laz": _read_scan,
 }
 
 

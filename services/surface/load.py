@@ -48,6 +48,9 @@ class Surface:
         Unit normals of a point cloud (from the file, else estimated); None for a mesh.
     report : dict
         JSON-serialisable checks and warnings (see ``load_surface``).
+    point_attributes : dict
+        Per point of a cloud, what the scan file carried besides positions and normals: "intensity" (V,)
+        float32 as written, "colors" (V, 3) uint8 RGB; empty where the file has neither (and for meshes).
     """
 
     path: str
@@ -55,6 +58,7 @@ class Surface:
     faces: np.ndarray | None
     point_normals: np.ndarray | None = None
     report: dict = field(default_factory=dict)
+    point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def is_point_cloud(self) -> bool:
@@ -86,7 +90,8 @@ class _Kept:
         report["path"] = str(path)
         faces = None if s.faces is None else s.faces.view()
         normals = None if s.point_normals is None else s.point_normals.view()
-        return Surface(str(path), s.vertices.view(), faces, normals, report)
+        attributes = {name: a.view() for name, a in s.point_attributes.items()}
+        return Surface(str(path), s.vertices.view(), faces, normals, report, attributes)
 
 
 class SurfaceCache:
@@ -126,8 +131,10 @@ class SurfaceCache:
         """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry."""
         faces = None if surface.faces is None else _frozen(surface.faces)
         normals = None if surface.point_normals is None else _frozen(surface.point_normals)
-        frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report)
-        kept = _Kept(frozen, sum(a.nbytes for a in (frozen.vertices, faces, normals) if a is not None))
+        attributes = {name: _frozen(a) for name, a in surface.point_attributes.items()}
+        frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report, attributes)
+        kept = _Kept(frozen, sum(a.nbytes for a in (frozen.vertices, faces, normals, *attributes.values())
+                                 if a is not None))
         with self._lock:
             if key is None or kept.nbytes > self.budget:
                 return kept
@@ -362,9 +369,10 @@ def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
         area=None,
         units=raw.units,
         normals=source,
+        point_attributes=sorted(raw.point_attributes),
         warnings=messages,
     )
-    return Surface(str(path), points, None, normals, report)
+    return Surface(str(path), points, None, normals, report, raw.point_attributes)
 
 
 def _bbox(points: np.ndarray) -> dict:
