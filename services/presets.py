@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, fiel
 from services import limits as work_limits
 from services.alignment.rigid import AXES, rigidity_problem
 from services.errors import AbstandInputError, PresetError
-from services.surface.units import UNIT_NAMES
+from services.lengthunits import UNIT_NAMES
 
 PRESET_VERSION: Final = 1
 # Counts are integers as written: lax validation would take the JSON float 1e12 (or 200000.0) as an int.

@@ -65,7 +65,8 @@ def check_input_file(source: BinaryIO, name: str) -> None:
         one with no usable vertices or faces, coordinates that are not 3 finite numbers, or faces naming
         vertices that do not exist.
     """
-    from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, read_surface
+    from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS
+    from services.surface.readers import read_surface
 
     fmt = PurePosixPath(name).suffix.lower().lstrip(".")
     known = MESH_FORMATS + CLOUD_FORMATS

@@ -4,7 +4,7 @@ OBJ, PLY (ASCII and binary, faces and triangle strips), STL (ASCII and binary) a
 whole-array passes; glTF/GLB scenes go through trimesh (flattened with their node transforms) after their
 declared byte layout is checked; point clouds come from PLY files without faces, XYZ text or NPY arrays.
 3MF (``threemf``), XYZ/TXT with columns and PTS (``textclouds``), E57 and LAS/LAZ (``scanners``) have
-modules of their own, imported when such a file is read.
+modules of their own; ``readers.READERS`` is the one table of every format's reader.
 Every count a file declares is held to what follows it: a body with fewer or more elements than its
 header says, a row with fewer or more values than its properties, a face with fewer corners than its
 count, or bytes after the last element are refused, never read as far as they go (a file cut short would
@@ -35,7 +35,7 @@ import numpy as np
 from services.errors import MeshError
 
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf", "3mf")
-CLOUD_FORMATS = ("xyz", "txt", "pts", "npy", "e57", "las", "laz")
+CLOUD_FORMATS = ("xyz", "txt", "pts", "npy", "e57", "las", "laz")  # every format: services.surface.readers
 
 
 @dataclass
@@ -1112,30 +1112,6 @@ def _check_gltf_layout(path: Path, data: bytes, fmt: str) -> tuple[int, int]:
 # ------------------------------------------------------------------------------------------ XYZ, NPY
 
 
-def _read_xyz(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    from services.surface.textclouds import read_xyz  # (it builds on this module's text helpers)
-
-    return read_xyz(path, data, max_elements)
-
-
-def _read_pts(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    from services.surface.textclouds import read_pts
-
-    return read_pts(path, data, max_elements)
-
-
-def _read_scan(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    from services.surface.scanners import read_scan  # pye57 and laspy are imported when a scan is read
-
-    return read_scan(path, data, max_elements)
-
-
-def _read_3mf(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    from services.surface.threemf import read_3mf
-
-    return read_3mf(path, data, max_elements)
-
-
 def _read_npy(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
     if not data.startswith(b"\x93NUMPY"):
         raise MeshError(path, "not an NPY file (it does not start with the NPY magic bytes)")
@@ -1176,20 +1152,8 @@ READERS = {
     "off": _read_off,
     "glb": _read_gltf,
     "gltf": _read_gltf,
-    "3mf": _read_3mf,
-    "xyz": _read_xyz,
-    "txt": _read_xyz,
-    "pts": _read_pts,
     "npy": _read_npy,
-    "e57": _read_scan,
-    "las": _read_scan,
-    "laz": _read_scan,
 }
-
-
-def read_surface(path: Path, data: bytes, fmt: str, max_elements: int | None = None) -> RawSurface:
-    """Parse ``data`` (the bytes of ``path``) as format ``fmt`` (a key of ``READERS``)."""
-    return READERS[fmt](path, data, max_elements)
 
 
 # ------------------------------------------------------------------------------------ glTF through trimesh

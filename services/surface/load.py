@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from services.errors import MeshError
-from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface, read_surface
+from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface
 from services.surface.normals import estimate_normals
+from services.surface.readers import read_surface
 from services.surface.repair import clean_mesh, mesh_topology, signed_volume, triangle_areas
 
 

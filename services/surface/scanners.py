@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import re
 import struct
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -56,8 +57,25 @@ def open_point_source(path: str | Path) -> PointSource:
 
 
 def read_scan(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    """A whole scan file as one cloud, from its source's chunks (``data`` is not used: the libraries read
-    the file itself). Attributes that only some chunks (scans) have are dropped, with a warning."""
+    """A whole scan file as one cloud, from its source's chunks. Attributes that only some chunks (scans)
+    have are dropped, with a warning.
+
+    The libraries read files, not bytes: ``data`` is read from ``path`` where that file holds it, else
+    (an upload checked before it is stored) from a temporary copy, errors naming ``path``.
+    """
+    path = Path(path)
+    if path.is_file() and path.stat().st_size == len(data):
+        return _read_whole(path, max_elements)
+    with tempfile.TemporaryDirectory(prefix="abstand-scan-") as folder:
+        copy = Path(folder) / f"scan{path.suffix.lower()}"
+        copy.write_bytes(data)
+        try:
+            return _read_whole(copy, max_elements)
+        except MeshError as exc:
+            raise MeshError(path, exc.problem) from None
+
+
+def _read_whole(path: Path, max_elements: int | None) -> RawSurface:
     source = open_point_source(path)
     _check_declared(path, source.count, max_elements)
     chunks = list(source.chunks(WHOLE_FILE_CHUNK))

@@ -20,7 +20,7 @@ import pytest
 import trimesh
 
 from services.errors import MeshError
-from services.surface.formats import read_surface
+from services.surface.readers import read_surface
 from services.surface.load import load_surface
 
 WORKTREE = Path(__file__).resolve().parents[2]
