@@ -16,9 +16,12 @@ What each source holds to what its file declares, refusing (``MeshError`` naming
   records (the file's end, or the first extended VLR) exactly: ``count * record_length``. LAZ: the chunk
   table must be readable (a cut file loses it) and account for the declared count (fixed-size chunks:
   ``ceil(count / chunk_size)`` chunks; variable ones: their point counts summed); decompression failing
-  midway is refused too. Scale and offset are applied (coordinates as float64). Units: metres unless
-  the coordinate-system VLR (GeoTIFF keys or WKT) names feet; another linear unit or a geographic
-  (degrees) system is refused. Colours are 16-bit in LAS: divided by 257 to 8 bits.
+  midway is refused too; the points the header counts by return number may not outnumber its count
+  (a LAZ count lowered within its last chunk passes the chunk table, not this check where the writer
+  filled the counts by return, as laspy, LAStools and PDAL do). Scale and offset are applied
+  (coordinates as float64). Units: metres unless the coordinate-system VLR (GeoTIFF keys or WKT) names
+  feet; another linear unit or a geographic (degrees) system is refused. Colours are 16-bit in LAS:
+  divided by 257 to 8 bits.
 """
 
 from __future__ import annotations
@@ -226,6 +229,10 @@ class LasSource:
         self.count = int(header.point_count)
         self.units = _las_units(self.path, header)
         self.dimensions = set(header.point_format.dimension_names)
+        by_return = int(np.sum(np.asarray(header.number_of_points_by_return, dtype=np.int64)))
+        if by_return > self.count:  # points of returns 1-5 (1-15) are some of the points, never more
+            raise MeshError(self.path, f"the header declares {self.count:,} points but counts {by_return:,} by "
+                                       "return number: a wrong count")
         if header.are_points_compressed:
             self._check_chunk_table(header)
         else:

@@ -1,0 +1,287 @@
+"""Scanner formats: files written here with the formats' own libraries (pye57, laspy with lazrs, lib3mf) or
+as text (PTS, XYZ), read back and compared with what was written; damaged ones refused in one line."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import laspy
+import lib3mf
+import numpy as np
+import pye57
+import pytest
+from scipy.spatial.transform import Rotation
+
+from services.errors import MeshError
+from services.surface.load import load_surface
+from services.surface.readers import read_surface
+from services.surface.scanners import open_point_source
+
+RNG = np.random.default_rng(13)
+
+
+def refusal(path: Path) -> str:
+    """Load ``path`` expecting a one-line MeshError naming it; return the problem."""
+    with pytest.raises(MeshError) as caught:
+        load_surface(path)
+    assert str(caught.value).startswith(f"{path}: ") and "\n" not in str(caught.value), str(caught.value)
+    return caught.value.problem
+
+
+# ---------------------------------------------------------------------------------------------- E57
+
+POSES = [  # (w, x, y, z) unit quaternion, translation: one scan turned about z, one about a slanted axis
+    (np.array([np.cos(0.35), 0.0, 0.0, np.sin(0.35)]), np.array([1.5, -2.0, 0.25])),
+    (np.r_[np.cos(0.6), np.sin(0.6) * np.array([1.0, 2.0, 2.0]) / 3.0], np.array([-4.0, 3.0, 10.0])),
+]
+
+
+def write_e57(path: Path, scans: list[dict], poses=POSES) -> Path:
+    with pye57.E57(str(path), mode="w") as e57:
+        for data, (rotation, translation) in zip(scans, poses, strict=True):
+            e57.write_scan_raw(data, rotation=rotation, translation=translation)
+    return path
+
+
+def e57_scan(n: int, invalid: np.ndarray | None = None) -> dict:
+    p = RNG.normal(size=(n, 3)) * [2.0, 1.0, 0.5]
+    data = {"cartesianX": p[:, 0], "cartesianY": p[:, 1], "cartesianZ": p[:, 2],
+            "intensity": RNG.random(n).astype(np.float32),
+            "colorRed": RNG.integers(0, 256, n).astype(np.uint8),
+            "colorGreen": RNG.integers(0, 256, n).astype(np.uint8),
+            "colorBlue": RNG.integers(0, 256, n).astype(np.uint8)}
+    if invalid is not None:
+        data["cartesianInvalidState"] = invalid.astype(np.int8)
+    return data
+
+
+def in_world(data: dict, pose) -> np.ndarray:
+    """The scan's points in the file's world frame, by scipy's quaternion (x, y, z, w order); pye57 writes
+    coordinates in single precision."""
+    (w, x, y, z), translation = pose
+    local = np.column_stack([data["cartesianX"], data["cartesianY"], data["cartesianZ"]])
+    local = local.astype(np.float32).astype(np.float64)
+    return Rotation.from_quat([x, y, z, w]).apply(local) + translation
+
+
+def test_e57_with_two_scans_reads_every_point_in_the_world_frame_with_intensity_and_colour(tmp_path):
+    scans = [e57_scan(3000), e57_scan(2000)]
+    path = write_e57(tmp_path / "two.e57", scans)
+    cloud = load_surface(path)
+    expected = np.vstack([in_world(data, pose) for data, pose in zip(scans, POSES, strict=True)])
+    np.testing.assert_allclose(cloud.vertices, expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(cloud.point_attributes["intensity"],
+                                  np.concatenate([s["intensity"] for s in scans]))
+    colors = np.vstack([np.column_stack([s["colorRed"], s["colorGreen"], s["colorBlue"]]) for s in scans])
+    np.testing.assert_array_equal(cloud.point_attributes["colors"], colors)
+    assert cloud.report["units"] == "meters" and cloud.report["point_attributes"] == ["colors", "intensity"]
+
+
+def test_e57_chunks_are_bounded_and_make_up_the_whole_file(tmp_path):
+    scans = [e57_scan(2500), e57_scan(1100)]
+    path = write_e57(tmp_path / "two.e57", scans)
+    source = open_point_source(path)
+    chunks = list(source.chunks(700))
+    assert source.count == 3600 and source.units == "meters"
+    assert all(0 < len(c.points) <= 700 for c in chunks)
+    np.testing.assert_array_equal(np.vstack([c.points for c in chunks]), load_surface(path).vertices)
+
+
+def test_e57_rows_flagged_invalid_are_left_out(tmp_path):
+    invalid = np.zeros(1000, dtype=bool)
+    invalid[::7] = True
+    scans = [e57_scan(1000, invalid), e57_scan(500, np.zeros(500, dtype=bool))]
+    cloud = load_surface(write_e57(tmp_path / "holes.e57", scans))
+    expected = np.vstack([in_world(scans[0], POSES[0])[~invalid], in_world(scans[1], POSES[1])])
+    np.testing.assert_allclose(cloud.vertices, expected, rtol=0, atol=1e-12)
+    assert len(cloud.point_attributes["intensity"]) == len(expected)
+
+
+@pytest.mark.parametrize("cut", [8, 1024, 20_000])
+def test_a_truncated_e57_is_refused(tmp_path, cut):
+    data = write_e57(tmp_path / "whole.e57", [e57_scan(3000), e57_scan(3000)]).read_bytes()
+    (tmp_path / "cut.e57").write_bytes(data[:-cut])
+    assert "E57" in refusal(tmp_path / "cut.e57")
+
+
+# ------------------------------------------------------------------------------------------ LAS, LAZ
+
+
+def write_las(path: Path, n: int = 5000, *, vlrs=()) -> tuple[Path, np.ndarray, laspy.LasData]:
+    """A LAS or LAZ (by suffix) of point format 2 (colour) with mm resolution; returns what it holds."""
+    header = laspy.LasHeader(point_format=2, version="1.2")
+    header.scales = [0.001, 0.001, 0.001]
+    header.offsets = [1000.0, 2000.0, 0.0]
+    header.vlrs.extend(vlrs)
+    las = laspy.LasData(header)
+    points = RNG.normal(size=(n, 3)) * 5 + [1000.0, 2000.0, 30.0]
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    las.intensity = RNG.integers(0, 65536, n).astype(np.uint16)
+    for channel in ("red", "green", "blue"):
+        las[channel] = RNG.integers(0, 65536, n).astype(np.uint16)
+    las.return_number[:] = 1
+    las.number_of_returns[:] = 1
+    las.write(str(path))
+    return path, points, las
+
+
+@pytest.mark.parametrize("suffix", ["las", "laz"])
+def test_las_and_laz_read_back_the_points_written_with_scale_and_offset_applied(tmp_path, suffix):
+    path, points, las = write_las(tmp_path / f"scan.{suffix}")
+    cloud = load_surface(path)
+    on_grid = np.round((points - [1000.0, 2000.0, 0.0]) / 0.001) * 0.001 + [1000.0, 2000.0, 0.0]
+    np.testing.assert_allclose(cloud.vertices, on_grid, rtol=0, atol=1e-9)
+    assert np.abs(cloud.vertices - points).max() <= 0.0005 + 1e-9  # within half the file's resolution
+    np.testing.assert_array_equal(cloud.point_attributes["intensity"], np.asarray(las.intensity, dtype=np.float32))
+    rgb = np.column_stack([np.asarray(las[c]) for c in ("red", "green", "blue")])
+    np.testing.assert_array_equal(cloud.point_attributes["colors"], np.round(rgb / 257.0).astype(np.uint8))
+    assert cloud.report["units"] == "meters"
+    source = open_point_source(path)
+    chunks = list(source.chunks(1234))
+    assert source.count == 5000 and all(len(c.points) <= 1234 for c in chunks)
+    np.testing.assert_array_equal(np.vstack([c.points for c in chunks]), cloud.vertices)
+
+
+def test_a_las_whose_geokeys_say_feet_is_read_in_feet(tmp_path):
+    # GeoKeyDirectory: version 1.1.0, 2 keys; GTModelType = projected (1), ProjLinearUnits = foot (9002)
+    keys = struct.pack("<12H", 1, 1, 0, 2, 1024, 0, 1, 1, 3076, 0, 1, 9002)
+    vlr = laspy.VLR(user_id="LASF_Projection", record_id=34735, record_data=keys)
+    path, _, _ = write_las(tmp_path / "feet.las", 100, vlrs=[vlr])
+    assert load_surface(path).report["units"] == "feet"
+    geographic = laspy.VLR(user_id="LASF_Projection", record_id=34735,
+                           record_data=struct.pack("<8H", 1, 1, 0, 1, 1024, 0, 1, 2))
+    path, _, _ = write_las(tmp_path / "degrees.las", 100, vlrs=[geographic])
+    assert "geographic" in refusal(path)
+
+
+@pytest.mark.parametrize("suffix", ["las", "laz"])
+@pytest.mark.parametrize("cut", [7, 2000])
+def test_a_truncated_las_or_laz_is_refused(tmp_path, suffix, cut):
+    path, _, _ = write_las(tmp_path / f"whole.{suffix}", 20_000)
+    (tmp_path / f"cut.{suffix}").write_bytes(path.read_bytes()[:-cut])
+    assert "truncated" in refusal(tmp_path / f"cut.{suffix}")
+
+
+@pytest.mark.parametrize("suffix", ["las", "laz"])
+@pytest.mark.parametrize("delta", [-1, 1, -3000, 60_000])
+def test_a_las_or_laz_whose_header_count_disagrees_with_its_body_is_refused(tmp_path, suffix, delta):
+    path, _, _ = write_las(tmp_path / f"whole.{suffix}", 5000)
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<I", data, 107, 5000 + delta)  # LAS 1.2: the legacy point count, at byte 107
+    (tmp_path / f"patched.{suffix}").write_bytes(bytes(data))
+    problem = refusal(tmp_path / f"patched.{suffix}")
+    assert f"{5000 + delta:,}" in problem
+
+
+# --------------------------------------------------------------------------------------------- 3MF
+
+
+def write_3mf(path: Path, vertices: np.ndarray, triangles: np.ndarray, placements: list[np.ndarray],
+              unit=lib3mf.ModelUnit.CentiMeter) -> Path:
+    """A 3MF holding one mesh object built once per placement ((4, 4), column vectors)."""
+    wrapper = lib3mf.get_wrapper()
+    model = wrapper.CreateModel()
+    model.SetUnit(unit)
+    mesh = model.AddMeshObject()
+    positions, faces = [], []
+    for v in vertices:
+        p = lib3mf.Position()
+        p.Coordinates[0], p.Coordinates[1], p.Coordinates[2] = (float(c) for c in v)
+        positions.append(p)
+    for t in triangles:
+        q = lib3mf.Triangle()
+        q.Indices[0], q.Indices[1], q.Indices[2] = (int(i) for i in t)
+        faces.append(q)
+    mesh.SetGeometry(positions, faces)
+    for placement in placements:
+        transform = lib3mf.Transform()
+        for row in range(4):
+            for column in range(3):
+                transform.Fields[row][column] = float(placement[column, row])
+        model.AddBuildItem(mesh, transform)
+    model.QueryWriter("3mf").WriteToFile(str(path))
+    return path
+
+
+TETRA = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0, 2.25, 0.0], [0.0, 0.0, 0.75]])
+TETRA_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+
+
+def test_3mf_build_items_are_placed_by_their_transforms_and_its_unit_is_reported(tmp_path):
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("xyz", [20, -35, 70], degrees=True).as_matrix()
+    turn[:3, 3] = [10.0, -5.0, 2.5]
+    shift = np.eye(4)
+    shift[:3, 3] = [-3.0, 0.0, 8.0]
+    path = write_3mf(tmp_path / "part.3mf", TETRA, TETRA_FACES, [shift, turn])
+    raw = read_surface(path, path.read_bytes(), "3mf")
+    stored = TETRA.astype(np.float32).astype(np.float64)  # 3MF stores single precision
+    placed = [stored @ m[:3, :3].T + m[:3, 3] for m in (shift, turn)]
+    transforms32 = [m.astype(np.float32).astype(np.float64) for m in (shift, turn)]
+    expected = np.vstack([stored @ m[:3, :3].T + m[:3, 3] for m in transforms32])
+    np.testing.assert_allclose(raw.vertices, expected, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(raw.vertices, np.vstack(placed), rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(raw.faces, np.vstack([TETRA_FACES, TETRA_FACES + 4]))
+    mesh = load_surface(path)
+    assert mesh.report["units"] == "centimeters" and mesh.report["faces"] == 8
+    assert mesh.report["volume"] == pytest.approx(2 * 1.5 * 2.25 * 0.75 / 6, rel=1e-6)
+
+
+def test_a_truncated_3mf_is_refused(tmp_path):
+    data = write_3mf(tmp_path / "part.3mf", TETRA, TETRA_FACES, [np.eye(4)]).read_bytes()
+    (tmp_path / "cut.3mf").write_bytes(data[: len(data) - 40])
+    assert "3MF" in refusal(tmp_path / "cut.3mf")
+
+
+# -------------------------------------------------------------------------------------------- PTS, XYZ
+
+
+def pts_text(blocks: list[np.ndarray], count_delta: int = 0) -> str:
+    lines = []
+    for i, block in enumerate(blocks):
+        lines.append(str(len(block) + (count_delta if i == len(blocks) - 1 else 0)))
+        lines += [f"{x!r} {y!r} {z!r} {int(k)} {int(r)} {int(g)} {int(b)}" for x, y, z, k, r, g, b in block.tolist()]
+    return "\n".join(lines) + "\n"
+
+
+def pts_block(n: int) -> np.ndarray:
+    return np.column_stack([RNG.normal(size=(n, 3)), RNG.integers(-2048, 2048, n), RNG.integers(0, 256, (n, 3))])
+
+
+def test_pts_with_two_blocks_reads_points_intensity_and_colour_as_written(write):
+    blocks = [pts_block(40), pts_block(25)]
+    cloud = load_surface(write("scan.pts", pts_text(blocks)))
+    table = np.vstack(blocks)
+    np.testing.assert_array_equal(cloud.vertices, table[:, :3])
+    np.testing.assert_array_equal(cloud.point_attributes["intensity"], table[:, 3].astype(np.float32))
+    np.testing.assert_array_equal(cloud.point_attributes["colors"], table[:, 4:].astype(np.uint8))
+
+
+@pytest.mark.parametrize("delta", [-1, 1, 30])
+def test_a_pts_whose_count_line_disagrees_with_its_rows_is_refused(write, delta):
+    problem = refusal(write("scan.pts", pts_text([pts_block(40), pts_block(25)], delta)))
+    assert f"declares {25 + delta:,} points but 25 rows follow" in problem
+
+
+def test_a_pts_row_with_another_layout_is_refused_naming_its_line(write):
+    text = "3\n0 0 0 1 2 3 4\n1 0 0 1 2 3\n0 1 0 1 2 3 4\n"
+    assert refusal(write("odd.pts", text)).startswith("line 3: 6 values")
+
+
+def test_xyz_with_a_column_spec_reads_the_named_columns(write):
+    table = np.column_stack([RNG.integers(0, 256, (30, 3)), RNG.normal(size=(30, 3)), RNG.random(30),
+                             RNG.normal(size=(30, 3))])
+    body = "\n".join(" ".join(repr(v) for v in row) for row in table.tolist())
+    cloud = load_surface(write("scan.txt", "# columns: red green blue x y z _ nx ny nz\n" + body + "\n"))
+    np.testing.assert_array_equal(cloud.vertices, table[:, 3:6])
+    np.testing.assert_array_equal(cloud.point_attributes["colors"], table[:, :3].astype(np.uint8))
+    normals = table[:, 7:10] / np.linalg.norm(table[:, 7:10], axis=1, keepdims=True)
+    np.testing.assert_allclose(cloud.point_normals, normals, rtol=0, atol=1e-15)
+    assert cloud.report["normals"] == "file"
+
+
+def test_xyz_columns_that_disagree_with_the_spec_or_unknown_names_are_refused(write):
+    assert "names 4 columns" in refusal(write("a.xyz", "# columns: x y z i\n0 0 0\n1 0 0\n0 1 0\n"))
+    assert "'w'" in refusal(write("b.xyz", "# columns: x y z w\n0 0 0 1\n"))
+    assert "found 4" in refusal(write("c.xyz", "0 0 0 1\n1 0 0 1\n0 1 0 1\n"))
