@@ -20,8 +20,8 @@ import pytest
 import trimesh
 
 from services.errors import MeshError
-from services.surface.readers import read_surface
 from services.surface.load import load_surface
+from services.surface.readers import read_surface
 
 WORKTREE = Path(__file__).resolve().parents[2]
 
