@@ -24,8 +24,9 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_FAIL = 0, 1, 2, 3
 EXIT_CLOSED_PIPE = 141  # 128 + SIGPIPE: what a Unix tool whose reader went away ends with
 EXIT_CODES = ("exit codes: 0 done (verdict PASS, or no verdict), 1 internal error, 2 bad input or preset, "
               "3 verdict FAIL (tolerance preset)")
-INPUT_FORMATS = ("inputs: meshes .obj .ply .stl .off .glb .gltf; the actual may also be a point cloud "
-                 "(.ply without faces, .xyz, .npy)")
+INPUT_FORMATS = ("inputs: meshes .obj .ply .stl .off .glb .gltf .3mf; the actual may also be a point cloud "
+                 "(.ply without faces, .xyz/.txt, .pts, .npy, .e57, .las, .laz: pip install 'abstand[scanners]' "
+                 "for E57, LAS/LAZ and 3MF); units: from the file where it says, else --set units.reference=mm")
 SERVICE_EXTRA = "pip install 'abstand[service]'"
 # what each service command imports first; a module of the extra missing later is caught as well
 SERVICE_MODULES = {"api": ("fastapi", "uvicorn", "celery"), "serve": ("fastapi", "uvicorn", "celery"),

@@ -26,6 +26,7 @@ What each source holds to what its file declares, refusing (``MeshError`` naming
 
 from __future__ import annotations
 
+import importlib
 import math
 import re
 import struct
@@ -100,6 +101,15 @@ def _joined(chunks: list[PointChunk], attribute: str) -> np.ndarray | None:
     return np.concatenate(parts) if all(p is not None for p in parts) else None
 
 
+def library(name: str, path: str | Path):
+    """The module ``name`` of the ``scanners`` extra, or a MeshError saying how to install it."""
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        raise MeshError(path, f"reading {Path(path).suffix or 'this file'} needs the {name} package: "
+                              "pip install 'abstand[scanners]'") from None
+
+
 def _first_line(exc: BaseException) -> str:
     lines = str(exc).strip().splitlines()
     return (lines[0] if lines else type(exc).__name__)[:160]
@@ -138,8 +148,7 @@ class E57Source:
         self.count = sum(rows for rows, _ in self.scans)
 
     def _open(self):
-        import pye57
-
+        pye57 = library("pye57", self.path)
         try:
             return pye57.E57(self.path)
         except Exception as exc:  # noqa: BLE001 - libE57's exceptions: a damaged or truncated file
@@ -219,8 +228,7 @@ class LasSource:
 
     def __init__(self, path: str | Path):
         self.path = str(path)
-        import laspy
-
+        laspy = library("laspy", self.path)
         try:
             with laspy.open(self.path) as reader:
                 header = reader.header
@@ -251,7 +259,7 @@ class LasSource:
                                        f"({max(have, 0) / record:,.1f} records): truncated, or a wrong count")
 
     def _check_chunk_table(self, header) -> None:
-        import lazrs
+        lazrs = library("lazrs", self.path)
 
         vlr = next((v for v in header.vlrs if (v.user_id, v.record_id) == _LASZIP_VLR), None)
         if vlr is None:
@@ -273,8 +281,7 @@ class LasSource:
                                        f"{laz.chunk_size():,}) but the file has {len(table)} chunks")
 
     def chunks(self, size: int) -> Iterator[PointChunk]:
-        import laspy
-
+        laspy = library("laspy", self.path)
         read = 0
         colors = {"red", "green", "blue"} <= self.dimensions
         try:

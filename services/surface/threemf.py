@@ -17,14 +17,14 @@ import numpy as np
 
 from services.errors import MeshError
 from services.surface.formats import RawSurface, _check_declared
+from services.surface.scanners import library
 
 _UNITS = {0: "micrometers", 1: "millimeters", 2: "centimeters", 3: "inches", 4: "feet", 5: "meters"}
 _MAX_DEPTH = 32  # components nested deeper than this are a cycle (lib3mf refuses true cycles too)
 
 
 def read_3mf(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    import lib3mf
-
+    lib3mf = library("lib3mf", path)
     wrapper = lib3mf.get_wrapper()
     model = wrapper.CreateModel()
     try:

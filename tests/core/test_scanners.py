@@ -4,6 +4,7 @@ as text (PTS, XYZ), read back and compared with what was written; damaged ones r
 from __future__ import annotations
 
 import struct
+import sys
 from pathlib import Path
 
 import laspy
@@ -14,6 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from services.errors import MeshError
+from services.jobs import check_input_file
 from services.surface.load import load_surface
 from services.surface.readers import read_surface
 from services.surface.scanners import open_point_source
@@ -285,3 +287,22 @@ def test_xyz_columns_that_disagree_with_the_spec_or_unknown_names_are_refused(wr
     assert "names 4 columns" in refusal(write("a.xyz", "# columns: x y z i\n0 0 0\n1 0 0\n0 1 0\n"))
     assert "'w'" in refusal(write("b.xyz", "# columns: x y z w\n0 0 0 1\n"))
     assert "found 4" in refusal(write("c.xyz", "0 0 0 1\n1 0 0 1\n0 1 0 1\n"))
+
+
+# ------------------------------------------------------------------------------- the library, the upload
+
+
+def test_a_scan_read_without_its_library_says_how_to_install_it(tmp_path, monkeypatch):
+    path = write_e57(tmp_path / "two.e57", [e57_scan(10), e57_scan(10)])
+    monkeypatch.setitem(sys.modules, "pye57", None)  # as if not installed: importing it raises ImportError
+    assert "pip install 'abstand[scanners]'" in refusal(path)
+
+
+def test_an_uploaded_scan_is_checked_from_its_bytes(tmp_path):
+    path = write_e57(tmp_path / "two.e57", [e57_scan(100), e57_scan(50)])
+    with path.open("rb") as upload:
+        check_input_file(upload, "scan 17.e57")
+    (tmp_path / "cut.las").write_bytes(write_las(tmp_path / "whole.las", 100)[0].read_bytes()[:-5])
+    with (tmp_path / "cut.las").open("rb") as upload, pytest.raises(MeshError) as refused:
+        check_input_file(upload, "scan 18.las")
+    assert str(refused.value).startswith("scan 18.las: ") and "truncated" in str(refused.value)
