@@ -26,7 +26,7 @@ from services.lengthunits import UNIT_NAMES
 PRESET_VERSION: Final = 1
 # Counts are integers as written: lax validation would take the JSON float 1e12 (or 200000.0) as an int.
 Int = Annotated[int, Strict()]
-UnitName = Literal[UNIT_NAMES]  # length units: short names and long spellings
+UnitName = Literal[UNIT_NAMES]  # type: ignore[valid-type]  # length units: services.lengthunits.ALIASES
 
 
 class _Section(BaseModel):

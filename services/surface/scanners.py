@@ -130,7 +130,7 @@ def quaternion_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
 class E57Source:
     """The scans of an E57 file in file order, each in blocks of rows, poses applied (metres)."""
 
-    units = "meters"
+    units: str | None = "meters"
 
     def __init__(self, path: str | Path):
         self.path = str(path)

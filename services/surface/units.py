@@ -80,10 +80,11 @@ def convert_units(surfaces: dict[str, Surface], reference_key: str | None,
 def scaled(surface: Surface, factor: float) -> Surface:
     """A copy of ``surface`` with its coordinates multiplied by ``factor`` (normals unchanged), its report's
     lengths (bbox, area, volume) converted alike and ``scale_applied`` noted."""
-    report = dict(surface.report, scale_applied=factor)
-    if isinstance(report.get("bbox"), dict):
+    report: dict = dict(surface.report, scale_applied=factor)
+    bbox = report.get("bbox")
+    if isinstance(bbox, dict):
         report["bbox"] = {key: (np.asarray(value) * factor).tolist() if key != "diagonal" else value * factor
-                          for key, value in report["bbox"].items()}
+                          for key, value in bbox.items()}
     if report.get("area") is not None:
         report["area"] = report["area"] * factor ** 2
     if report.get("volume") is not None:
