@@ -1,9 +1,10 @@
 """Load meshes and point clouds, check them, and refuse bad files clearly.
 
-Meshes (OBJ, PLY, STL, OFF, glTF/GLB; PLY triangle strips too) are read by ``formats``, exactly as written
-or refused (glTF through trimesh, its byte layout checked first); point clouds come from PLY files without
-faces, XYZ text or NPY arrays. Every problem a user can cause
-surfaces as :class:`~services.errors.MeshError` naming the file: no parser traceback escapes.
+Meshes (OBJ, PLY, STL, OFF, glTF/GLB, 3MF; PLY triangle strips too) are read by the readers of
+``readers.READERS``, exactly as written or refused (glTF through trimesh, its byte layout checked first);
+point clouds come from PLY files without faces, XYZ/TXT or PTS text, NPY arrays, E57 and LAS/LAZ scans.
+Every problem a user can cause surfaces as :class:`~services.errors.MeshError` naming the file: no parser
+traceback escapes.
 
 Only repairs that change no geometry are made, each counted in ``report["removed"]``: unreferenced
 vertices dropped, vertices at identical positions merged, degenerate and duplicate faces dropped.
@@ -167,7 +168,8 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
     Parameters
     ----------
     path : str or Path
-        A mesh (.obj .ply .stl .off .glb .gltf) or a point cloud (.ply without faces, .xyz, .npy).
+        A mesh (.obj .ply .stl .off .glb .gltf .3mf) or a point cloud (.ply without faces, .xyz/.txt, .pts,
+        .npy, .e57, .las, .laz).
     max_bytes : int, optional
         Refuse files larger than this, before parsing.
     max_elements : int, optional
@@ -184,8 +186,9 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         ``report`` holds: path, format, sha256, bytes, kind ("mesh" | "point_cloud"), vertices, faces,
         removed {degenerate_faces, duplicate_faces, unreferenced_vertices, merged_vertices},
         boundary_edges, non_manifold_edges, watertight, consistently_oriented, outward, flipped,
-        bbox {min, max, diagonal}, area, units, normals (clouds: "file" | "estimated" | "none": too few points
-        to estimate them, NaN) and warnings.
+        bbox {min, max, diagonal}, area, units (as the file declares them, None where it does not), normals
+        (clouds: "file" | "estimated" | "none": too few points to estimate them, NaN), point_attributes
+        (clouds: the names in ``Surface.point_attributes``) and warnings.
 
     Raises
     ------
