@@ -4,8 +4,10 @@ units are reported, a preset key contradicting a file refused, a likely unit mis
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 
+import laspy
 import numpy as np
 import pye57
 import pytest
@@ -13,6 +15,8 @@ import pytest
 from services.cli import main
 from services.errors import MeshError, PresetError
 from services.lengthunits import ALIASES, MILLIMETRES
+from services.picture.colors import build_scale
+from services.picture.plan import legend_text
 from services.pipeline import prepare, run_comparison
 from services.presets import resolve
 from services.surface.load import load_surface
@@ -123,3 +127,27 @@ def test_the_cli_refuses_a_truncated_e57_with_exit_2_and_one_line(files, tmp_pat
                  str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0 and str(cut) in err and "Traceback" not in err, err
+
+
+def test_a_las_in_feet_measures_as_the_same_scan_in_millimetres(files, tmp_path):
+    feet = scan_mm() / 304.8
+    header = laspy.LasHeader(point_format=0, version="1.2")
+    header.scales, header.offsets = [1e-7] * 3, [0.0] * 3
+    keys = struct.pack("<12H", 1, 1, 0, 2, 1024, 0, 1, 1, 3076, 0, 1, 9002)  # projected, linear unit: foot
+    header.vlrs.append(laspy.VLR(user_id="LASF_Projection", record_id=34735, record_data=keys))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = feet[:, 0], feet[:, 1], feet[:, 2]
+    las.write(str(tmp_path / "scan.las"))
+    converted, comparison = distances(files["nominal"], tmp_path / "scan.las", preset(reference="mm"))
+    np.save(tmp_path / "exact_mm.npy", scan_mm())
+    in_mm, _ = distances(files["nominal"], tmp_path / "exact_mm.npy", preset())
+    assert comparison.units["actual"] == "ft" and comparison.units["scale_applied"] == pytest.approx(304.8)
+    np.testing.assert_allclose(converted, in_mm, rtol=0, atol=0.5e-7 * 304.8 * np.sqrt(3) + 1e-12)
+
+
+def test_the_legend_names_the_figures_unit(files):
+    p = preset(reference="mm")
+    scale = build_scale("viridis", np.array([-0.3, 0.5]))
+    summary = {"units": {"figures": "mm"}, "inputs": {"actual": {"units": "meters"}}}
+    assert legend_text(summary, p, scale).units == "mm"
+    assert legend_text({"inputs": {"actual": {"units": "meters"}}}, p, scale).units == "meters"
