@@ -127,6 +127,16 @@ def quaternion_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
+def posed(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(n, 3) ``rotation @ p + translation`` for every row p, by columns (BLAS's matmul on a 3-wide
+    matrix is many times slower than these nine multiply-adds when the cores are shared)."""
+    out = np.empty_like(points, dtype=np.float64)
+    for i in range(3):
+        out[:, i] = (points[:, 0] * rotation[i, 0] + points[:, 1] * rotation[i, 1] + points[:, 2] * rotation[i, 2]
+                     + translation[i])
+    return out
+
+
 class E57Source:
     """The scans of an E57 file in file order, each in blocks of rows, poses applied (metres)."""
 
@@ -172,6 +182,8 @@ class E57Source:
         if header.has_pose():
             rotation = quaternion_matrix(*header.rotation)
             translation = np.asarray(header.translation, dtype=np.float64)
+            if np.array_equal(rotation, np.eye(3)) and not translation.any():  # the identity: nothing to apply
+                rotation = translation = None
         capacity = max(1, min(size, rows))
         read = 0
         try:
@@ -203,7 +215,7 @@ class E57Source:
                                       r * np.cos(elevation) * np.sin(azimuth), r * np.sin(elevation)])
         keep = d[state] == 0 if state in d else None
         if rotation is not None:
-            points = points @ rotation.T + translation
+            points = posed(points, rotation, translation)
         intensity = d["intensity"].astype(np.float32) if "intensity" in d else None
         colors = (np.column_stack([d["colorRed"], d["colorGreen"], d["colorBlue"]]).astype(np.uint8)
                   if "colorRed" in d else None)

@@ -17,7 +17,7 @@ import numpy as np
 
 from services.errors import MeshError
 from services.surface.formats import RawSurface, _check_declared
-from services.surface.scanners import library
+from services.surface.scanners import library, posed
 
 _UNITS = {0: "micrometers", 1: "millimeters", 2: "centimeters", 3: "inches", 4: "feet", 5: "meters"}
 _MAX_DEPTH = 32  # components nested deeper than this are a cycle (lib3mf refuses true cycles too)
@@ -63,7 +63,7 @@ def _place(path: Path, model, resource, placement: np.ndarray, vertices: list, f
         mesh = model.GetMeshObjectByID(resource.GetUniqueResourceID())
         v, f = _mesh_arrays(mesh)
         _check_declared(path, sum(len(a) for a in vertices + faces) + len(v) + len(f), max_elements)
-        v = v @ placement[:3, :3].T + placement[:3, 3]
+        v = posed(v, placement[:3, :3], placement[:3, 3])
         if np.linalg.det(placement[:3, :3]) < 0:  # a mirroring placement turns the winding inside out
             f = f[:, ::-1]
         vertices.append(v)
