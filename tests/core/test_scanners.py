@@ -12,6 +12,7 @@ import lib3mf
 import numpy as np
 import pye57
 import pytest
+from pye57 import libe57
 from scipy.spatial.transform import Rotation
 
 from services.errors import MeshError
@@ -98,6 +99,33 @@ def test_e57_rows_flagged_invalid_are_left_out(tmp_path):
     expected = np.vstack([in_world(scans[0], POSES[0])[~invalid], in_world(scans[1], POSES[1])])
     np.testing.assert_allclose(cloud.vertices, expected, rtol=0, atol=1e-12)
     assert len(cloud.point_attributes["intensity"]) == len(expected)
+
+
+def test_an_e57_scan_in_spherical_coordinates_is_read_as_cartesian(tmp_path):
+    n = 400
+    r, azimuth, elevation = RNG.uniform(1, 10, n), RNG.uniform(-3.1, 3.1, n), RNG.uniform(-1.5, 1.5, n)
+    path = tmp_path / "spherical.e57"
+    with pye57.E57(str(path), mode="w") as e57:  # pye57 writes Cartesian scans only: the nodes by hand
+        imf = e57.image_file
+        scan = libe57.StructureNode(imf)
+        scan.set("guid", libe57.StringNode(imf, "{spherical-scan}"))
+        prototype = libe57.StructureNode(imf)
+        for name, (low, high) in (("sphericalRange", (0.0, 100.0)), ("sphericalAzimuth", (-np.pi, np.pi)),
+                                  ("sphericalElevation", (-np.pi / 2, np.pi / 2))):
+            prototype.set(name, libe57.FloatNode(imf, 0.0, libe57.E57_DOUBLE, low, high))
+        points = libe57.CompressedVectorNode(imf, prototype, libe57.VectorNode(imf, True))
+        scan.set("points", points)
+        e57.data3d.append(scan)
+        arrays, buffers = e57.make_buffers(["sphericalRange", "sphericalAzimuth", "sphericalElevation"], n)
+        arrays["sphericalRange"][:], arrays["sphericalAzimuth"][:], arrays["sphericalElevation"][:] = (
+            r, azimuth, elevation)
+        writer = points.writer(buffers)
+        writer.write(n)
+        writer.close()
+    xyz = load_surface(path).vertices
+    np.testing.assert_allclose(np.linalg.norm(xyz, axis=1), r, rtol=1e-14)
+    np.testing.assert_allclose(np.arctan2(xyz[:, 1], xyz[:, 0]), azimuth, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.arcsin(xyz[:, 2] / r), elevation, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("cut", [8, 1024, 20_000])
