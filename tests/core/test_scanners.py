@@ -12,6 +12,7 @@ import lib3mf
 import numpy as np
 import pye57
 import pytest
+from laspy.vlrs.known import WktCoordinateSystemVlr
 from pye57 import libe57
 from scipy.spatial.transform import Rotation
 
@@ -185,6 +186,17 @@ def test_a_las_whose_geokeys_say_feet_is_read_in_feet(tmp_path):
     assert "geographic" in refusal(path)
 
 
+@pytest.mark.parametrize(("unit", "expected"), [('"foot",0.3048', "feet"), ('"metre",1', "meters"),
+                                                ('"US survey foot",0.304800609601219', None)])
+def test_a_las_whose_wkt_names_its_linear_unit_is_read_in_that_unit(tmp_path, unit, expected):
+    wkt = f'PROJCS["plant grid",GEOGCS["WGS 84",UNIT["degree",0.0174532925199433]],UNIT[{unit}]]'
+    path, _, _ = write_las(tmp_path / "wkt.las", 100, vlrs=[WktCoordinateSystemVlr(wkt)])
+    if expected is None:
+        assert "US survey foot" in refusal(path)
+    else:
+        assert load_surface(path).report["units"] == expected
+
+
 @pytest.mark.parametrize("suffix", ["las", "laz"])
 @pytest.mark.parametrize("cut", [7, 2000])
 def test_a_truncated_las_or_laz_is_refused(tmp_path, suffix, cut):
@@ -256,6 +268,42 @@ def test_3mf_build_items_are_placed_by_their_transforms_and_its_unit_is_reported
     mesh = load_surface(path)
     assert mesh.report["units"] == "centimeters" and mesh.report["faces"] == 8
     assert mesh.report["volume"] == pytest.approx(2 * 1.5 * 2.25 * 0.75 / 6, rel=1e-6)
+
+
+def test_3mf_components_are_placed_by_their_transforms_within_the_build_item(tmp_path):
+    wrapper = lib3mf.get_wrapper()
+    model = wrapper.CreateModel()
+    mesh = model.AddMeshObject()
+    positions, faces = [], []
+    for v in TETRA:
+        p = lib3mf.Position()
+        p.Coordinates[0], p.Coordinates[1], p.Coordinates[2] = (float(c) for c in v)
+        positions.append(p)
+    for t in TETRA_FACES:
+        q = lib3mf.Triangle()
+        q.Indices[0], q.Indices[1], q.Indices[2] = (int(i) for i in t)
+        faces.append(q)
+    mesh.SetGeometry(positions, faces)
+    inner, outer = np.eye(4), np.eye(4)
+    inner[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    outer[:3, 3] = [0.0, 0.0, 5.0]
+
+    def transform(m: np.ndarray):
+        t = lib3mf.Transform()
+        for row in range(4):
+            for column in range(3):
+                t.Fields[row][column] = float(m[column, row])
+        return t
+
+    assembly = model.AddComponentsObject()
+    assembly.AddComponent(mesh, transform(inner))
+    model.AddBuildItem(assembly, transform(outer))
+    path = tmp_path / "assembly.3mf"
+    model.QueryWriter("3mf").WriteToFile(str(path))
+    raw = read_surface(path, path.read_bytes(), "3mf")
+    expected = np.column_stack([-TETRA[:, 1], TETRA[:, 0], TETRA[:, 2] + 5.0])  # z turned 90 degrees, then up 5
+    np.testing.assert_allclose(raw.vertices, expected, rtol=0, atol=1e-6)
+    assert raw.units == "millimeters"  # the 3MF default
 
 
 def test_a_truncated_3mf_is_refused(tmp_path):
