@@ -66,7 +66,8 @@ def check_input_file(source: BinaryIO, name: str) -> None:
         vertices that do not exist.
     """
     from services.surface.cad import CAD_FORMATS, check_complete
-    from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, read_surface
+    from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS
+    from services.surface.readers import read_surface
 
     fmt = PurePosixPath(name).suffix.lower().lstrip(".")
     known = MESH_FORMATS + CLOUD_FORMATS

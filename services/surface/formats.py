@@ -2,9 +2,11 @@
 
 OBJ, PLY (ASCII and binary, faces and triangle strips), STL (ASCII and binary) and OFF are parsed here in
 whole-array passes; glTF/GLB scenes go through trimesh (flattened with their node transforms) after their
-declared byte layout is checked; STEP and IGES are tessellated through Open CASCADE (``services.surface.cad``);
-point clouds come from PLY files without faces, XYZ text or NPY arrays. Regions (a face's named set): OBJ
-``g``/``o`` statements, a PLY face property ``region``, a CAD file's B-rep faces.
+declared byte layout is checked; point clouds come from PLY files without faces, XYZ text or NPY arrays.
+3MF (``threemf``), XYZ/TXT with columns and PTS (``textclouds``), E57 and LAS/LAZ (``scanners``) and STEP/IGES
+(``cad``, tessellated through Open CASCADE) have modules of their own; ``readers.READERS`` is the one table of
+every format's reader. Regions (a face's named set): OBJ ``g``/``o`` statements, a PLY face property
+``region``, a CAD file's B-rep faces.
 Every count a file declares is held to what follows it: a body with fewer or more elements than its
 header says, a row with fewer or more values than its properties, a face with fewer corners than its
 count, or bytes after the last element are refused, never read as far as they go (a file cut short would
@@ -33,10 +35,10 @@ from urllib.parse import unquote
 import numpy as np
 
 from services.errors import MeshError
-from services.surface.cad import CAD_FORMATS, Tessellation
+from services.surface.cad import CAD_FORMATS
 
-MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf") + CAD_FORMATS
-CLOUD_FORMATS = ("xyz", "npy")
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf", "3mf") + CAD_FORMATS
+CLOUD_FORMATS = ("xyz", "txt", "pts", "npy", "e57", "las", "laz")  # every format: services.surface.readers
 
 
 @dataclass
@@ -52,6 +54,8 @@ class RawSurface:
     regions: np.ndarray | None = None  # (F,) int64 into region_names: the region of each face (None: no regions)
     region_names: list[str] | None = None
     cad: dict | None = None  # a CAD nominal's tessellation (services.surface.cad): deflection, faces, triangles
+    # per point of a cloud: "intensity" (V,) float32, "colors" (V, 3) uint8, where the file has them
+    point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _check_declared(path: Path, count: int, max_elements: int | None) -> None:
@@ -1154,20 +1158,6 @@ def _check_gltf_layout(path: Path, data: bytes, fmt: str) -> tuple[int, int]:
 # ------------------------------------------------------------------------------------------ XYZ, NPY
 
 
-def _read_xyz(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
-    first = next((line for line in data[:4096].splitlines() if line.strip() and not line.startswith(b"#")), b"")
-    delimiter = "," if b"," in first else None  # "x y z" and "x,y,z" are both common
-    try:
-        table = np.loadtxt(io.BytesIO(data), dtype=np.float64, comments="#", delimiter=delimiter, ndmin=2)
-    except ValueError as exc:  # loadtxt names the row: a row with fewer or more numbers, or a word
-        reason = str(exc).split(";")[0].strip().splitlines()[0] if str(exc).strip() else "not a table of numbers"
-        raise MeshError(path, f"not a table of numbers: {reason}") from None
-    raw = _cloud_from_table(path, table, "numbers per line")
-    if not data[-256:].rstrip(b" \t").endswith((b"\n", b"\r")):  # no counts declared: the one sign of a cut
-        raw.warnings.append("the file does not end with a line end: if it was cut short, points are missing")
-    return raw
-
-
 def _read_npy(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
     if not data.startswith(b"\x93NUMPY"):
         raise MeshError(path, "not an NPY file (it does not start with the NPY magic bytes)")
@@ -1208,34 +1198,8 @@ READERS = {
     "off": _read_off,
     "glb": _read_gltf,
     "gltf": _read_gltf,
-    "xyz": _read_xyz,
     "npy": _read_npy,
 }
-
-
-def _read_cad(path: Path, data: bytes, fmt: str, max_elements: int | None,
-              tessellation: Tessellation | None = None) -> RawSurface:
-    from services.surface.cad import read_cad  # Open CASCADE is imported only when a CAD file is read
-
-    mesh = read_cad(path, data, fmt, max_elements, tessellation)
-    return RawSurface(mesh.vertices, mesh.faces, units="millimeters", warnings=mesh.warnings,
-                      regions=mesh.regions, region_names=mesh.region_names, cad=mesh.cad)
-
-
-def _cad_reader(fmt: str):
-    return lambda path, data, max_elements: _read_cad(path, data, fmt, max_elements)
-
-
-READERS.update({fmt: _cad_reader(fmt) for fmt in CAD_FORMATS})  # with the default tessellation
-
-
-def read_surface(path: Path, data: bytes, fmt: str, max_elements: int | None = None,
-                 tessellation: Tessellation | None = None) -> RawSurface:
-    """Parse ``data`` (the bytes of ``path``) as format ``fmt`` (a key of ``READERS``); a CAD format is
-    tessellated as ``tessellation`` says (default: ``services.surface.cad.Tessellation()``)."""
-    if fmt in CAD_FORMATS:
-        return _read_cad(path, data, fmt, max_elements, tessellation)
-    return READERS[fmt](path, data, max_elements)
 
 
 # ------------------------------------------------------------------------------------ glTF through trimesh

@@ -1,9 +1,10 @@
 """Load meshes and point clouds, check them, and refuse bad files clearly.
 
-Meshes (OBJ, PLY, STL, OFF, glTF/GLB; PLY triangle strips too) are read by ``formats``, exactly as written
-or refused (glTF through trimesh, its byte layout checked first); point clouds come from PLY files without
-faces, XYZ text or NPY arrays. Every problem a user can cause
-surfaces as :class:`~services.errors.MeshError` naming the file: no parser traceback escapes.
+Meshes (OBJ, PLY, STL, OFF, glTF/GLB, 3MF; PLY triangle strips too) are read by the readers of
+``readers.READERS``, exactly as written or refused (glTF through trimesh, its byte layout checked first);
+point clouds come from PLY files without faces, XYZ/TXT or PTS text, NPY arrays, E57 and LAS/LAZ scans.
+Every problem a user can cause surfaces as :class:`~services.errors.MeshError` naming the file: no parser
+traceback escapes.
 
 Only repairs that change no geometry are made, each counted in ``report["removed"]``: unreferenced
 vertices dropped, vertices at identical positions merged, degenerate and duplicate faces dropped.
@@ -28,8 +29,9 @@ import numpy as np
 
 from services.errors import MeshError
 from services.surface.cad import CAD_FORMATS, Tessellation
-from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface, read_surface
+from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface
 from services.surface.normals import estimate_normals
+from services.surface.readers import read_surface
 from services.surface.repair import clean_mesh, mesh_topology, signed_volume, triangle_areas
 
 
@@ -53,6 +55,9 @@ class Surface:
         A mesh's region of each face, into ``region_names`` (CAD faces, OBJ groups, a PLY face property);
         None: the file defines none.
     region_names : list of str or None
+    point_attributes : dict
+        Per point of a cloud, what the scan file carried besides positions and normals: "intensity" (V,)
+        float32 as written, "colors" (V, 3) uint8 RGB; empty where the file has neither (and for meshes).
     """
 
     path: str
@@ -62,6 +67,7 @@ class Surface:
     report: dict = field(default_factory=dict)
     regions: np.ndarray | None = None
     region_names: list[str] | None = None
+    point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def is_point_cloud(self) -> bool:
@@ -95,7 +101,8 @@ class _Kept:
         normals = None if s.point_normals is None else s.point_normals.view()
         regions = None if s.regions is None else s.regions.view()
         names = None if s.region_names is None else list(s.region_names)
-        return Surface(str(path), s.vertices.view(), faces, normals, report, regions, names)
+        attributes = {name: a.view() for name, a in s.point_attributes.items()}
+        return Surface(str(path), s.vertices.view(), faces, normals, report, regions, names, attributes)
 
 
 class SurfaceCache:
@@ -136,9 +143,11 @@ class SurfaceCache:
         faces = None if surface.faces is None else _frozen(surface.faces)
         normals = None if surface.point_normals is None else _frozen(surface.point_normals)
         regions = None if surface.regions is None else _frozen(surface.regions)
+        attributes = {name: _frozen(a) for name, a in surface.point_attributes.items()}
         frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report, regions,
-                         surface.region_names)
-        kept = _Kept(frozen, sum(a.nbytes for a in (frozen.vertices, faces, normals, regions) if a is not None))
+                         surface.region_names, attributes)
+        arrays = (frozen.vertices, faces, normals, regions, *attributes.values())
+        kept = _Kept(frozen, sum(a.nbytes for a in arrays if a is not None))
         with self._lock:
             if key is None or kept.nbytes > self.budget:
                 return kept
@@ -170,8 +179,8 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
     Parameters
     ----------
     path : str or Path
-        A mesh (.obj .ply .stl .off .glb .gltf), a CAD nominal (.step .stp .iges .igs, tessellated) or a point
-        cloud (.ply without faces, .xyz, .npy).
+        A mesh (.obj .ply .stl .off .glb .gltf .3mf), a CAD nominal (.step .stp .iges .igs, tessellated) or a
+        point cloud (.ply without faces, .xyz/.txt, .pts, .npy, .e57, .las, .laz).
     max_bytes : int, optional
         Refuse files larger than this, before parsing.
     max_elements : int, optional
@@ -190,9 +199,11 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
         ``report`` holds: path, format, sha256, bytes, kind ("mesh" | "point_cloud"), vertices, faces,
         removed {degenerate_faces, duplicate_faces, unreferenced_vertices, merged_vertices},
         boundary_edges, non_manifold_edges, watertight, consistently_oriented, outward, flipped,
-        bbox {min, max, diagonal}, area, units, normals (clouds: "file" | "estimated" | "none": too few points
-        to estimate them, NaN), regions (how many the file defines; None: none), a CAD nominal's ``cad``
-        (its tessellation: deflection, requested, from, angular_deflection, faces, triangles) and warnings.
+        bbox {min, max, diagonal}, area, units (as the file declares them, None where it does not), normals
+        (clouds: "file" | "estimated" | "none": too few points to estimate them, NaN), point_attributes
+        (clouds: the names in ``Surface.point_attributes``), regions (how many the file defines; None: none),
+        a CAD nominal's ``cad`` (its tessellation: deflection, requested, from, angular_deflection, faces,
+        triangles) and warnings.
 
     Raises
     ------
@@ -384,9 +395,10 @@ def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
         units=raw.units,
         normals=source,
         regions=None,
+        point_attributes=sorted(raw.point_attributes),
         warnings=messages,
     )
-    return Surface(str(path), points, None, normals, report)
+    return Surface(str(path), points, None, normals, report, point_attributes=raw.point_attributes)
 
 
 def _bbox(points: np.ndarray) -> dict:
