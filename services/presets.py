@@ -153,7 +153,8 @@ class Alignment(_Section):
         "distances; reference_points: RPS (3-2-1); transform: apply alignment.transform.")
     initial: Literal["none", "moments", "global"] = Field(
         "none", description="The coarse pose before best_fit: none (identity or alignment.transform), moments "
-        "(centroids and principal axes), global (any start pose: moments with every symmetric candidate).")
+        "(centroids and principal axes), global (any start pose: moments with every symmetric candidate); "
+        "unused with mode=none.")
     locked: list[Literal["tx", "ty", "tz", "rx", "ry", "rz"]] = Field(
         default_factory=list, description="Degrees of freedom best_fit holds at the start pose: translations "
         "of the reference's bounding-box centre along, and rotation-vector components about, the reference "
@@ -190,7 +191,9 @@ class Alignment(_Section):
         if self.mode == "best_fit" and len(self.locked) == len(AXES):
             raise ValueError("alignment.locked holds all six degrees of freedom: a best fit would not move; "
                              "use mode='transform' or 'none'")
-        if self.initial != "none" and self.mode != "best_fit":
+        # mode 'none' switches the alignment off whatever else the section says, so that
+        # `--set alignment.mode=none` turns off a preset's alignment (scan-to-cad's initial='global' included)
+        if self.initial != "none" and self.mode not in ("best_fit", "none"):
             raise ValueError(f"alignment.initial={self.initial!r} is the coarse pose of mode='best_fit'")
         if self.initial != "none" and self.locked:
             raise ValueError("alignment.locked holds axes of the start pose, alignment.initial searches all "

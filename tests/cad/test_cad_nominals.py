@@ -244,9 +244,9 @@ def test_cli_scan_to_cad_gives_per_region_figures_and_refuses_a_cut_step(nominal
                                        {front: OFFSET}, 20_000)
     write_cloud_ply(tmp_path / "scan.ply", points, normals)
     (tmp_path / "part.step").write_bytes(files["step"].read_bytes())
-    # scan-to-cad's coarse pose (alignment.initial) belongs to its best fit: off with it
+    # the command for an aligned scan: mode=none alone turns scan-to-cad's alignment off
     done = _cli("compare", "part.step", "scan.ply", "--preset", "scan-to-cad", "--set", "alignment.mode=none",
-                "--set", "alignment.initial=none", "--set", f"cad.deflection={DEFLECTION}",
+                "--set", f"cad.deflection={DEFLECTION}",
                 "--set", "export.formats=[\"obj\"]", "--out", "out", "--quiet", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())

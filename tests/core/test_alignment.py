@@ -17,7 +17,7 @@ from services.alignment.rigid import apply, pose, rotation_matrix, rotation_vect
 from services.alignment.rps import reference_point_fit
 from services.errors import AbstandInputError, PresetError
 from services.pipeline import run_comparison
-from services.presets import resolve
+from services.presets import parse_set, resolve
 from services.surface.load import Surface, load_surface
 from tests.conftest import REPO
 
@@ -236,6 +236,12 @@ def test_transform_mode_equals_pre_transforming_the_file_bit_for_bit(tmp_path):
 # ------------------------------------------------------------------------------------------- bad input
 
 
+def test_mode_none_turns_off_the_alignment_of_scan_to_cad():
+    # the command for an already aligned scan: --preset scan-to-cad --set alignment.mode=none
+    preset = resolve("scan-to-cad", parse_set(["alignment.mode=none"]))
+    assert preset.alignment.mode == "none" and preset.tolerance is not None
+
+
 @pytest.mark.parametrize("alignment, message", [
     ({"mode": "transform", "transform": np.diag([2.0, 1, 1, 1]).tolist()}, "scales or shears"),
     ({"mode": "transform", "transform": [[1, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "scales or shears"),
@@ -247,7 +253,7 @@ def test_transform_mode_equals_pre_transforming_the_file_bit_for_bit(tmp_path):
     ({"mode": "best_fit", "locked": ["qx"]}, "locked"),
     ({"mode": "best_fit", "trim": 0.6}, "trim"),
     ({"mode": "best_fit", "initial": "global", "locked": ["tz"]}, "initial='none'"),
-    ({"mode": "none", "initial": "moments"}, "coarse pose of mode='best_fit'"),
+    ({"mode": "reference_points", "initial": "moments"}, "coarse pose of mode='best_fit'"),
     ({"mode": "best_fit", "scale": 2}, "alignment.scale: unknown key"),
     ({"mode": "reference_points"}, "needs alignment.reference_points"),
     ({"mode": "reference_points", "reference_points": [{"name": "a", "reference": [0, 0, 0], "actual": [0, 0, 0],
