@@ -412,7 +412,7 @@ def _builtin_document(name: str) -> dict:
     path = BUILTIN_DIR / f"{name}.json"
     if not path.is_file():
         raise PresetError(f"unknown preset {name!r}; built-in presets: {', '.join(builtin_names())}")
-    return json.loads(path.read_text())
+    return json.loads(path.read_text(encoding="utf-8"))
 
 
 def deep_merge(base: dict, override: dict) -> dict:

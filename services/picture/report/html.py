@@ -199,7 +199,7 @@ def _xyz(v) -> str:
 
 
 def _viewer_script() -> str:
-    code = VIEWER.read_text()
+    code = VIEWER.read_text(encoding="utf-8")
     if "</script" in code.lower() or "<script" in code.lower():  # would end or nest the inline element
         return f'<script type="module" src="{data_uri(code.encode(), "text/javascript")}"></script>'
     return f'<script type="module">{code}</script>'
