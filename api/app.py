@@ -66,8 +66,9 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
     problems.install(app)
     app.add_middleware(BodyLimit, limit=settings.max_upload_bytes)
 
-    from . import batches, health, jobs, listing, presets
+    from . import batches, health, jobs, listing, presets, web
 
-    for module in (health, presets, listing, jobs, batches):
+    for module in (health, presets, listing, jobs, batches, web):
         app.include_router(module.router)
+    app.mount("/static", web.static_files(), name="static")
     return app

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import PurePosixPath
 from typing import Any
 
-from fastapi import APIRouter, Depends, Header, Request
+from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, ValidationError
@@ -352,3 +352,11 @@ async def upload(request: Request, tenant: str = Depends(tenant)) -> dict:
     key = jobs.upload_key(tenant, upload_id)
     size = await run_in_threadpool(storage_errors, get_runtime(request).store.put_file, key, file.file)
     return {"id": upload_id, "ref": jobs.UPLOAD_PREFIX + upload_id, "key": key, "size": size, "name": name}
+
+
+@router.get("/uploads", responses=ERRORS, summary="Your uploads, to use again as 'upload:<id>'")
+def list_uploads(request: Request, tenant: str = Depends(tenant),
+                 limit: int = Query(200, ge=1, le=1000)) -> dict:
+    ids = storage_errors(get_runtime(request).store.objects, jobs.tenant_prefix(tenant) + "uploads/", limit)
+    # an id is "<uuid hex>-<the file's name>" (POST /v1/uploads)
+    return {"uploads": [{"id": i, "ref": jobs.UPLOAD_PREFIX + i, "name": i.partition("-")[2] or i} for i in ids]}

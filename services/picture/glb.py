@@ -45,8 +45,8 @@ class _Glb:
                                                alphaMode=gl.BLEND if blend else gl.OPAQUE))
         return len(self.gltf.materials) - 1
 
-    def mesh(self, name: str, positions, rgba=None, indices=None, mode: int = gl.TRIANGLES, material=None,
-             extra: dict | None = None) -> None:
+    def primitive(self, positions, rgba=None, indices=None, mode: int = gl.TRIANGLES, material=None,
+                  extra: dict | None = None) -> gl.Primitive:
         attributes = gl.Attributes(POSITION=self.accessor(positions.astype(np.float32), gl.VEC3, gl.FLOAT,
                                                           gl.ARRAY_BUFFER, bounds=True))
         if rgba is not None:
@@ -60,7 +60,14 @@ class _Glb:
         if indices is not None:
             primitive.indices = self.accessor(indices.astype(np.uint32).ravel(), gl.SCALAR, gl.UNSIGNED_INT,
                                               gl.ELEMENT_ARRAY_BUFFER)
-        self.gltf.meshes.append(gl.Mesh(name=name, primitives=[primitive]))
+        return primitive
+
+    def mesh(self, name: str, positions, rgba=None, indices=None, mode: int = gl.TRIANGLES, material=None,
+             extra: dict | None = None) -> None:
+        self.node(name, [self.primitive(positions, rgba, indices, mode, material, extra)])
+
+    def node(self, name: str, primitives: list[gl.Primitive]) -> None:
+        self.gltf.meshes.append(gl.Mesh(name=name, primitives=primitives))
         self.gltf.nodes.append(gl.Node(name=name, mesh=len(self.gltf.meshes) - 1))
 
     def save(self, path: Path, extras: dict) -> None:
@@ -106,9 +113,20 @@ def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png:
     glyphs = picture.glyphs
     if len(glyphs.start):
         vertices, faces = glyphs.mesh()
-        per_glyph = len(vertices) // len(glyphs.start)
+        per_glyph, per_face = len(vertices) // len(glyphs.start), len(faces) // len(glyphs.start)
         rgba = np.repeat(rgba8(picture.glyph_scale.colors[glyphs.step], np.ones(len(glyphs.step))), per_glyph, axis=0)
-        glb.mesh("glyphs", vertices, rgba, faces, material=glb.material("glyphs", blend=False))
+        # one primitive and material per histogram bin's group (named as the OBJ's groups), so a viewer can
+        # show and hide a bin's glyphs by its material
+        primitives = []
+        for g in np.unique(glyphs.group):
+            rows = np.flatnonzero(glyphs.group == g)
+            corners = (rows[:, None] * per_glyph + np.arange(per_glyph)).ravel()
+            local = faces[(rows[:, None] * per_face + np.arange(per_face)).ravel()]
+            renumber = np.empty(len(vertices), dtype=np.int64)
+            renumber[corners] = np.arange(len(corners))
+            primitives.append(glb.primitive(vertices[corners], rgba[corners], renumber[local],
+                                            material=glb.material(glyphs.groups[g], blend=False)))
+        glb.node("glyphs", primitives)
     bar = np.repeat(rgba8(picture.scale.colors, np.ones(picture.scale.steps)), 4, axis=0)
     quad_blocks = [legend.bar_quads]
     vertex_blocks, colours = [legend.bar_vertices], [bar]
