@@ -21,11 +21,9 @@ from service_stack import BUCKET, FAST, tenant_client, wait_for, wait_job
 sys.path.insert(0, str(Path(__file__).with_name("web")))
 from browser import axe_violations, browser_context  # noqa: E402
 
-pytest.importorskip("playwright")
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"
 SHOTS = ROOT / "docs" / "screenshots"
-pytestmark = pytest.mark.skipif(not Path("/usr/bin/chromium").exists(), reason="needs Debian's chromium (.ci/setup)")
 
 
 def open_page(context, api_url: str, key: str, hash_: str = "#/"):
@@ -91,6 +89,13 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
             presets = client.get("/v1/presets").json()["presets"]
         assert cards.count() == len(presets) >= 5
         assert presets[0]["description"] in cards.nth(0).text_content()
+        # a preset without a tolerance band: its empty band fields are not sent when another field changes
+        page.click("[data-preset=asymmetric]")
+        page.wait_for_selector("form.settings[data-validated]")
+        assert page.input_value("#set-tolerance-lower") == ""
+        page.fill("#set-glyphs-count", "100")
+        page.wait_for_selector("form.settings[data-validated='2']")
+        assert page.locator(".field-error:not(:empty), .form-errors .error").count() == 0
         page.click("[data-preset=tolerance]")
         # 3 settings: the form from the schema, a bad value refused inline by POST /v1/presets:validate
         page.wait_for_selector("#set-sampling-count")
@@ -100,12 +105,16 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
         assert "greater than or equal to 1" in page.text_content("#set-sampling-count-error")
         assert page.get_attribute("#set-sampling-count", "aria-invalid") == "true"
         assert page.is_disabled("button.primary")
-        page.fill("#set-sampling-count", "20000")
-        page.wait_for_function("document.querySelector('#set-sampling-count-error').textContent === ''")
         page.fill("#labels", f"part={part}")
-        page.wait_for_selector("button.primary:not([disabled])")
         assert axe_violations(page) == []
         page.screenshot(path=str(SHOTS / "compare.png"), full_page=True)
+        page.fill("#set-sampling-count", "20000")
+        page.wait_for_function("document.querySelector('#set-sampling-count-error').textContent === ''")
+        page.wait_for_selector("button.primary:not([disabled])")
+        # the uploads are the tenant's earlier uploads from now on
+        with tenant_client(api_url) as client:
+            names = {u["name"] for u in client.get("/v1/uploads").json()["uploads"]}
+        assert {"flange.obj", "flange-scan.ply"} <= names
         # 4 submit and watch the stages
         page.click("button.primary")
         page.wait_for_selector("ol.stages li")
@@ -128,7 +137,10 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
             ply = client.get(f"/v1/jobs/{job_id}/artifacts/actual.ply").content
             summary_bytes = client.get(f"/v1/jobs/{job_id}/artifacts/summary.json").content
         assert job["state"] == "succeeded" and job["labels"] == {"part": part}
-        assert job["summary"]["preset"]["sampling"]["count"] == 20000
+        with tenant_client(api_url) as client:
+            preset = client.get("/v1/presets/tolerance").json()
+        preset["sampling"]["count"] = 20000  # the one setting changed, and nothing else sent
+        assert job["summary"]["preset"] == preset
         verdict = job["verdict"]
         assert page.text_content(".verdict .badge") == ("PASS" if verdict["pass"] else "FAIL")
         a2r = job["summary"]["directions"]["actual_to_reference"]
@@ -224,6 +236,16 @@ def test_the_jobs_page_lists_a_tenants_own_jobs_only_and_charts_a_part(api_url, 
             figure.locator("text=no trend data").wait_for()
         assert axe_violations(page) == []
         page.screenshot(path=str(SHOTS / "jobs.png"), full_page=True)
+        # a page at a time
+        page.fill("#f-limit", "1")
+        page.click(".filters button[type=submit]")
+        page.wait_for_selector(f"tr[data-job='{ids[0]}']")
+        assert page.locator("tbody tr").count() == 1 and page.is_disabled(".pager button >> nth=0")
+        page.click("text=Next page")
+        page.wait_for_selector(f"tr[data-job='{ids[1]}']")
+        assert page.locator("tbody tr").count() == 1 and page.is_disabled("text=Next page")
+        page.click("text=Previous page")
+        page.wait_for_selector(f"tr[data-job='{ids[0]}']")
         page.click(f"tr[data-job='{ids[0]}'] a")
         page.wait_for_selector(".verdict .badge")
 
@@ -245,6 +267,44 @@ def test_the_jobs_page_lists_a_tenants_own_jobs_only_and_charts_a_part(api_url, 
         assert all(i not in html for i in ids)
         assert page.errors == [] and other.errors == []
     assert blocked == []
+
+
+def test_the_jobs_page_draws_a_trend_as_the_trends_route_answers_it(api_url, stored_meshes):
+    """The chart from a ``GET /v1/trends`` answer of the issue's contract (points with their rule
+    violations, centre, limits, Cpk), answered here by the test: the route itself is another module's."""
+    part = f"T-{uuid.uuid4().hex[:6]}"
+    with tenant_client(api_url) as client:
+        response = client.post("/v1/jobs", json={"reference": stored_meshes["fandisk.obj"], "actual":
+                                                 stored_meshes["fandisk-20pct.obj"], "overrides": FAST,
+                                                 "labels": {"part": part}})
+        job_id = response.json()["id"]
+        wait_job(client, job_id)
+    values = [0.10, 0.11, 0.10, 0.12, 0.31]
+    trend = {"points": [{"job_id": f"{k:032x}", "time": f"2026-12-21T0{k}:00:00Z", "value": v,
+                         "violations": ["rule1"] if v > 0.3 else []} for k, v in enumerate(values)],
+             "centre": 0.11, "limits": {"lower": 0.05, "upper": 0.17}, "cpk": 1.4}
+    asked = []
+    blocked: list[str] = []
+    with browser_context(blocked) as context:
+        page = context.new_page()
+        page.route("**/v1/trends?*", lambda route: (asked.append(route.request.url), route.fulfill(json=trend)))
+        page.goto(f"{api_url}/#/jobs")
+        page.fill("#api-key", "key-a")
+        page.click("#key-form button[type=submit]")
+        page.fill("#f-label", f"part={part}")
+        page.click(".filters button[type=submit]")
+        page.wait_for_function(f"[...document.querySelectorAll('tbody tr')].map((r) => r.dataset.job).join() === '{job_id}'")
+        chart = page.locator(f"figure.trend[data-label='{part}'] svg.chart")
+        chart.locator("circle").nth(4).wait_for()
+        assert chart.locator("circle").count() == 5 and chart.locator("circle.violation").count() == 1
+        assert "rule1" in chart.locator("circle.violation title").text_content()
+        assert chart.locator("line.limit").count() == 2 and chart.locator("line.centre").count() == 1
+        assert "Cpk 1.4" in page.text_content(f"figure.trend[data-label='{part}']")
+        # the highest point is the topmost (SVG y grows down)
+        ys = [float(c.get_attribute("cy")) for c in chart.locator("circle").all()]
+        assert ys.index(min(ys)) == 4
+        page.screenshot(path=str(SHOTS / "jobs-trend.png"), full_page=True)
+    assert f"{api_url}/v1/trends?label.part={part}&metric=p90" in asked and blocked == []
 
 
 def test_the_batch_page_shows_the_fleet_worst_first(api_url, stored_meshes, meshes_dir, s3):

@@ -33,7 +33,7 @@ export function renderBatch(view, batchId) {
           h("th", { scope: "row", text: row.key }),
           h("td", {}, row.verdict ? verdictBadge(row.verdict) : row.outcome),
           h("td", { text: num(row.max_deviation) }), h("td", { text: row.state }),
-          h("td", {}, h("a", { href: `#/job/${row.job_id}`, text: row.job_id.slice(0, 12) })))))),
+          h("td", {}, h("a", { href: `#/job/${row.job_id}`, text: row.job_id })))))),
       batch.unmatched && batch.unmatched.length ? h("p.note", { text: `Unmatched: ${batch.unmatched.join(", ")}` }) : "");
     if (batch.state !== "done") timer = setTimeout(load, 1000);
   };

@@ -4,10 +4,8 @@ import { call } from "./api.js";
 import { errorBox, h, num, verdictBadge } from "./dom.js";
 import { trendChart } from "./trends.js";
 
-const PAGE = 20;
-
 export function renderJobs(view) {
-  const filters = { label: "", state: "", verdict: "", chartBy: "part" };
+  const filters = { label: "", state: "", verdict: "", chartBy: "part", limit: 20 };
   const cursors = [null];  // the cursor of each page seen, for "previous"
   let page = 0;
   const labelInput = h("input", { id: "f-label", type: "text", placeholder: "part=4711" });
@@ -15,21 +13,23 @@ export function renderJobs(view) {
     .map((s) => h("option", { value: s, text: s || "any" })));
   const verdictSelect = h("select", { id: "f-verdict" }, ["", "pass", "fail"].map((s) => h("option", { value: s, text: s || "any" })));
   const chartInput = h("input", { id: "f-chart", type: "text", value: "part" });
+  const limitInput = h("input", { id: "f-limit", type: "number", min: "1", max: "200", value: "20" });
   const form = h("form.filters", { "aria-label": "Filters" },
     h("label", { for: "f-label", text: "Label" }), labelInput,
     h("label", { for: "f-state", text: "State" }), stateSelect,
     h("label", { for: "f-verdict", text: "Verdict" }), verdictSelect,
     h("label", { for: "f-chart", text: "Trends by label" }), chartInput,
+    h("label", { for: "f-limit", text: "Per page" }), limitInput,
     h("button", { type: "submit", text: "Apply" }));
   const list = h("div");
-  const prev = h("button", { type: "button", text: "← Newer page", disabled: true });
+  const prev = h("button", { type: "button", text: "← Previous page", disabled: true });
   const next = h("button", { type: "button", text: "Next page →", disabled: true });
   const pager = h("p.pager", {}, prev, h("span", { role: "status", text: "" }), next);
   const charts = h("section.trends", { "aria-labelledby": "trends" }, h("h2", { id: "trends", text: "Trends" }));
   view.append(h("h1", { text: "Jobs" }), form, list, pager, charts);
 
   const query = () => {
-    const q = new URLSearchParams({ limit: String(PAGE) });
+    const q = new URLSearchParams({ limit: String(filters.limit) });
     if (filters.label.includes("=")) {
       const [k, ...v] = filters.label.split("=");
       q.set(`label.${k.trim()}`, v.join("=").trim());
@@ -39,15 +39,18 @@ export function renderJobs(view) {
     if (cursors[page]) q.set("cursor", cursors[page]);
     return q;
   };
+  let generation = 0;  // an answer to an earlier query, arriving late, is dropped
   const load = async () => {
+    const mine = ++generation;
     list.replaceChildren(h("p.note", { text: "Loading…" }));
     let answer;
     try {
       answer = await call(`/v1/jobs?${query()}`);
     } catch (error) {
-      list.replaceChildren(errorBox(error));
+      if (mine === generation) list.replaceChildren(errorBox(error));
       return;
     }
+    if (mine !== generation) return;
     cursors[page + 1] = answer.next_cursor;
     prev.disabled = page === 0;
     next.disabled = !answer.next_cursor;
@@ -58,7 +61,7 @@ export function renderJobs(view) {
   form.addEventListener("submit", (event) => {
     event.preventDefault();
     Object.assign(filters, { label: labelInput.value.trim(), state: stateSelect.value, verdict: verdictSelect.value,
-      chartBy: chartInput.value });
+      chartBy: chartInput.value, limit: Math.min(200, Math.max(1, Number(limitInput.value) || 20)) });
     cursors.length = 1;
     page = 0;
     load();
@@ -72,7 +75,7 @@ function jobsTable(jobs) {
   return h("table.jobs", {}, h("caption", { text: "Jobs, oldest first" }),
     h("thead", {}, h("tr", {}, ["Job", "Created", "State", "Labels", "Verdict", "Worst"].map((c) => h("th", { scope: "col", text: c })))),
     h("tbody", {}, jobs.map((job) => h("tr", { "data-job": job.id },
-      h("th", { scope: "row" }, h("a", { href: `#/job/${job.id}`, text: job.id.slice(0, 12) })),
+      h("th", { scope: "row" }, h("a", { href: `#/job/${job.id}`, text: job.id })),
       h("td", { text: (job.created_at || "").replace("T", " ").slice(0, 19) }),
       h("td", { text: job.state }),
       h("td", { text: Object.entries(job.labels || {}).map(([k, v]) => `${k}=${v}`).join(", ") }),

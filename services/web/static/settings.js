@@ -39,7 +39,7 @@ function read(kind, nullable, text) {
 }
 
 export function settingsForm(schema, preset, name, changed) {
-  const fields = [];  // {path, kind, nullable, initial, value()}
+  const fields = [];  // {path, value(), edited(), input}
   const errorsAt = new Map();
   const general = h("div.form-errors", { role: "alert" });
   const form = h("form.settings", { novalidate: true }, general);
@@ -70,7 +70,10 @@ export function settingsForm(schema, preset, name, changed) {
       }
       input.setAttribute("aria-describedby", `${id}-help ${id}-error`);
       const value = () => (kind.kind === "boolean" ? input.checked : read(kind, kind.nullable, input.value));
-      fields.push({ path, initial, value, input });
+      // changed from what the preset gives: only those are sent (a section the preset leaves null stays so)
+      const start = kind.kind === "boolean" ? initial === true : show(initial);
+      const edited = () => (kind.kind === "boolean" ? input.checked : input.value) !== start;
+      fields.push({ path, value, edited, input });
       errorsAt.set(path.join("."), error);
       if (input.tagName === "SELECT" || input.type === "checkbox") input.addEventListener("change", () => validate());
       else input.addEventListener("input", () => schedule());
@@ -82,11 +85,10 @@ export function settingsForm(schema, preset, name, changed) {
   function overrides() {
     const out = {};
     for (const f of fields) {
-      const v = f.value();
-      if (JSON.stringify(v) === JSON.stringify(f.initial ?? (v === null ? null : undefined))) continue;
+      if (!f.edited()) continue;
       let node = out;
       for (const p of f.path.slice(0, -1)) node = node[p] = node[p] || {};
-      node[f.path[f.path.length - 1]] = v;
+      node[f.path[f.path.length - 1]] = f.value();
     }
     return out;
   }
@@ -120,8 +122,10 @@ export function settingsForm(schema, preset, name, changed) {
         general.append(h("p.error", { text: `${e.loc}: ${e.msg}` }));
       }
     }
+    form.dataset.validated = String(mine);
     changed();
   }
 
+  validate();  // the preset as it is, within this service's limits
   return { element: form, overrides, valid: () => valid };
 }
