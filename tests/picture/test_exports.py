@@ -237,6 +237,19 @@ def test_glb_read_by_pygltflib_has_vertex_colours_alpha_and_legend(runs, preset)
     assert gltf.images[0].mimeType == "image/png"
 
 
+@pytest.mark.parametrize("preset", ["asymmetric", "symmetric"])
+def test_glb_glyphs_are_one_primitive_and_material_per_histogram_bin_as_the_obj_groups(runs, preset):
+    # the web page shows and hides a bin's glyphs by its material: each group's triangles, as the OBJ has them
+    run = runs[preset]
+    gltf = pygltflib.GLTF2().load_binary(str(run.out / "scene.glb"))
+    (glyphs,) = [gltf.meshes[n.mesh] for n in gltf.nodes if n.name == "glyphs"]
+    in_glb = {gltf.materials[p.material].name: len(decode(gltf, p.indices)) // 3 for p in glyphs.primitives}
+    in_obj = {name: sum(steps.values()) for name, steps in run.summary["picture"]["obj"]["groups"].items()
+              if name.startswith("glyphs_")}
+    assert in_glb == in_obj and len(in_glb) > 1
+    assert sum(in_glb.values()) == run.summary["picture"]["glyphs"]["faces"]
+
+
 def gltf_validator_path() -> str:
     return os.environ.get("ABSTAND_GLTF_VALIDATOR", str(HERE.parents[1] / ".ci" / "node" / "node_modules"))
 
