@@ -5,6 +5,6 @@ mkdirSync("../services/web/static/vendor", { recursive: true });
 copyFileSync("node_modules/@google/model-viewer/dist/model-viewer.min.js",
              "../services/web/static/vendor/model-viewer.min.js");
 
-// axe-core for the page's accessibility test (tests/service/test_web.py injects it): a test tool, not shipped.
+// axe-core for the page's accessibility test (tests/service/browser.py injects it): a test tool, not shipped.
 mkdirSync("../tests/service/web", { recursive: true });
 copyFileSync("node_modules/axe-core/axe.min.js", "../tests/service/web/axe.min.js");

@@ -9,17 +9,14 @@ from __future__ import annotations
 import base64
 import json
 import re
-import sys
 import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
+from browser import axe_violations, browser_context
 from scipy.spatial import cKDTree
 from service_stack import BUCKET, FAST, tenant_client, wait_for, wait_job
-
-sys.path.insert(0, str(Path(__file__).with_name("web")))
-from browser import axe_violations, browser_context  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"

@@ -134,7 +134,7 @@ function readAt(mv, event, distances, summary, units) {
     const k = Number(glyph[2]);
     return `glyph, ${glyph[1]}: [${num(edges[k])}, ${num(edges[k + 1])}) ${units}`.trim();
   }
-  return "";
+  return ["reference", "actual"].includes(material.name) ? `${material.name}: context, not colour-coded` : "";
 }
 
 // A histogram bin's glyphs shown or hidden: their material masked out (model-viewer has no node visibility).

@@ -11,7 +11,7 @@ from urllib.parse import urlsplit
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run"]
-AXE = Path(__file__).with_name("axe.min.js")
+AXE = Path(__file__).with_name("web") / "axe.min.js"  # copied there by web/build.mjs
 LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 
 
