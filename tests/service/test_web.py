@@ -1,13 +1,14 @@
 """The page at ``/`` in a real browser (Debian's chromium, headless, every off-loopback request blocked),
 end to end against the real stack: Redis, a Celery worker, SeaweedFS and the API.
 
-Screenshots of each page go to docs/screenshots/ (the README shows them).
+With ABSTAND_SCREENSHOTS=docs/screenshots the screenshots of each page go where the README shows them.
 """
 
 from __future__ import annotations
 
 import base64
 import json
+import os
 import re
 import uuid
 from pathlib import Path
@@ -20,7 +21,12 @@ from service_stack import BUCKET, FAST, tenant_client, wait_for, wait_job
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"
-SHOTS = ROOT / "docs" / "screenshots"
+
+@pytest.fixture()
+def shots(tmp_path) -> Path:
+    """Where the screenshots go: ABSTAND_SCREENSHOTS=docs/screenshots rewrites the README's; else a temporary folder."""
+    folder = os.environ.get("ABSTAND_SCREENSHOTS")
+    return Path(folder) if folder else tmp_path
 
 
 def open_page(context, api_url: str, key: str, hash_: str = "#/"):
@@ -69,7 +75,7 @@ def coloured_pixels(png: bytes) -> int:
     return int(((rgb.max(axis=2) - rgb.min(axis=2)) > 60).sum())
 
 
-def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_download(api_url, tmp_path):
+def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_download(api_url, tmp_path, shots):
     blocked: list[str] = []
     part = f"F-{uuid.uuid4().hex[:6]}"
     with browser_context(blocked) as context:
@@ -104,7 +110,7 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
         assert page.is_disabled("button.primary")
         page.fill("#labels", f"part={part}")
         assert axe_violations(page) == []
-        page.screenshot(path=str(SHOTS / "compare.png"), full_page=True)
+        page.screenshot(path=str(shots / "compare.png"), full_page=True)
         page.fill("#set-sampling-count", "20000")
         page.wait_for_function("document.querySelector('#set-sampling-count-error').textContent === ''")
         page.wait_for_selector("button.primary:not([disabled])")
@@ -188,7 +194,7 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
         assert bar.get_attribute("aria-pressed") == "true" and page.evaluate(material) == ["OPAQUE", 1]
         bar.click()
         assert bar.get_attribute("aria-pressed") == "false" and page.evaluate(material) == ["MASK", 0]
-        page.screenshot(path=str(SHOTS / "result.png"), full_page=True)
+        page.screenshot(path=str(shots / "result.png"), full_page=True)
         bar.click()
         assert bar.get_attribute("aria-pressed") == "true" and page.evaluate(material) == ["OPAQUE", 1]
         assert axe_violations(page) == []
@@ -203,7 +209,7 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
     assert blocked == []  # the page needs nothing from off this machine
 
 
-def test_the_jobs_page_lists_a_tenants_own_jobs_only_and_charts_a_part(api_url, stored_meshes):
+def test_the_jobs_page_lists_a_tenants_own_jobs_only_and_charts_a_part(api_url, stored_meshes, shots):
     part = f"P-{uuid.uuid4().hex[:6]}"
     with tenant_client(api_url) as client:
         ids = []
@@ -232,7 +238,7 @@ def test_the_jobs_page_lists_a_tenants_own_jobs_only_and_charts_a_part(api_url, 
         else:  # the trends route is not there (or has no series): the page says so
             figure.locator("text=no trend data").wait_for()
         assert axe_violations(page) == []
-        page.screenshot(path=str(SHOTS / "jobs.png"), full_page=True)
+        page.screenshot(path=str(shots / "jobs.png"), full_page=True)
         # a page at a time
         page.fill("#f-limit", "1")
         page.click(".filters button[type=submit]")
@@ -266,7 +272,7 @@ def test_the_jobs_page_lists_a_tenants_own_jobs_only_and_charts_a_part(api_url, 
     assert blocked == []
 
 
-def test_the_jobs_page_draws_a_trend_as_the_trends_route_answers_it(api_url, stored_meshes):
+def test_the_jobs_page_draws_a_trend_as_the_trends_route_answers_it(api_url, stored_meshes, shots):
     """The chart from a ``GET /v1/trends`` answer of the issue's contract (points with their rule
     violations, centre, limits, Cpk), answered here by the test: the route itself is another module's."""
     part = f"T-{uuid.uuid4().hex[:6]}"
@@ -300,11 +306,11 @@ def test_the_jobs_page_draws_a_trend_as_the_trends_route_answers_it(api_url, sto
         # the highest point is the topmost (SVG y grows down)
         ys = [float(c.get_attribute("cy")) for c in chart.locator("circle").all()]
         assert ys.index(min(ys)) == 4
-        page.screenshot(path=str(SHOTS / "jobs-trend.png"), full_page=True)
+        page.screenshot(path=str(shots / "jobs-trend.png"), full_page=True)
     assert f"{api_url}/v1/trends?label.part={part}&metric=p90" in asked and blocked == []
 
 
-def test_the_batch_page_shows_the_fleet_worst_first(api_url, stored_meshes, meshes_dir, s3):
+def test_the_batch_page_shows_the_fleet_worst_first(api_url, stored_meshes, meshes_dir, s3, shots):
     import trimesh
 
     folder = f"tenant-a/web-batch-{uuid.uuid4().hex[:8]}"
@@ -328,7 +334,7 @@ def test_the_batch_page_shows_the_fleet_worst_first(api_url, stored_meshes, mesh
         assert keys == [row["key"] for row in status["fleet"]] == ["p2-shifted", "p1-same"]
         assert page.locator("table.fleet tbody tr").first.locator(".badge").text_content() == "FAIL"
         assert axe_violations(page) == []
-        page.screenshot(path=str(SHOTS / "batch.png"), full_page=True)
+        page.screenshot(path=str(shots / "batch.png"), full_page=True)
         assert page.errors == []
     assert blocked == []
 
@@ -346,3 +352,26 @@ def test_the_page_and_its_assets_are_served_by_the_api_and_the_uploads_list_need
             assert response.status_code == 200 and kind in response.headers["content-type"], asset
         assert anonymous.get("/static/nope.js").status_code == 404
         assert anonymous.get("/v1/uploads").status_code == 401
+
+
+def test_a_job_with_an_alignment_shows_its_pose(api_url, stored_meshes):
+    with tenant_client(api_url) as client:
+        response = client.post("/v1/jobs", json={"reference": stored_meshes["fandisk.obj"],
+                                                 "actual": stored_meshes["fandisk-20pct.obj"], "preset": "scan-to-cad",
+                                                 "overrides": FAST})
+        assert response.status_code == 202, response.text
+        job = wait_job(client, response.json()["id"])[-1]
+    assert job["state"] == "succeeded" and job["alignment"]["mode"] == "best_fit"
+    blocked: list[str] = []
+    with browser_context(blocked) as context:
+        page = open_page(context, api_url, "key-a", f"#/job/{job['id']}")
+        section = page.locator("section[aria-label=Alignment]")
+        section.wait_for()
+        rows = {r.locator("th").text_content(): r.locator("td").all_text_contents()
+                for r in section.locator("tbody tr").all()}
+        assert rows["mode"] == ["best_fit"]
+        shown = [float(v) for v in rows["translation"][0].split(", ")]
+        assert shown == pytest.approx(job["alignment"]["translation"], rel=1e-3, abs=1e-12)
+        assert [float(v) for v in rows["row 1"]] == pytest.approx(job["alignment"]["transform"][0], rel=1e-5, abs=1e-12)
+        assert page.errors == []
+    assert blocked == []
