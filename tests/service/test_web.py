@@ -354,7 +354,7 @@ def test_the_page_and_its_assets_are_served_by_the_api_and_the_uploads_list_need
         assert anonymous.get("/v1/uploads").status_code == 401
 
 
-def test_a_job_with_an_alignment_shows_its_pose(api_url, stored_meshes):
+def test_a_job_with_an_alignment_shows_its_pose_and_its_regions(api_url, stored_meshes):
     with tenant_client(api_url) as client:
         response = client.post("/v1/jobs", json={"reference": stored_meshes["fandisk.obj"],
                                                  "actual": stored_meshes["fandisk-20pct.obj"], "preset": "scan-to-cad",
@@ -362,9 +362,31 @@ def test_a_job_with_an_alignment_shows_its_pose(api_url, stored_meshes):
         assert response.status_code == 202, response.text
         job = wait_job(client, response.json()["id"])[-1]
     assert job["state"] == "succeeded" and job["alignment"]["mode"] == "best_fit"
+    # regions as services.stats.region_statistics gives them for a reference with named regions (a STEP
+    # nominal's faces): added to this job's answer here, the flange's OBJ having none
+    regions = [{"name": "bore", "area": 120.5, "count": 800, "min": -0.02, "mean": 0.001, "max": 0.03, "rms": 0.01,
+                "share_in_tolerance": 0.97, "verdict": {"pass": False, "outcome": "fail", "basis": "samples"},
+                "reference_to_actual": {"count": 700, "min": 0.0, "mean": 0.01, "max": 0.04, "rms": 0.012}},
+               {"name": "face 2", "area": 80.0, "count": 500, "min": -0.01, "mean": 0.0, "max": 0.01, "rms": 0.004,
+                "share_in_tolerance": 1.0, "verdict": {"pass": True, "outcome": "pass", "basis": "samples"}}]
+
+    def with_regions(route):
+        response = route.fetch()
+        answer = response.json()
+        if response.status == 200:  # (the page asks once before the key is entered: 401)
+            answer["summary"]["regions"] = regions
+        route.fulfill(response=response, json=answer)
+
     blocked: list[str] = []
     with browser_context(blocked) as context:
+        context.route(f"**/v1/jobs/{job['id']}", with_regions)
         page = open_page(context, api_url, "key-a", f"#/job/{job['id']}")
+        table = page.locator("section[aria-label=Regions] table")
+        table.wait_for()
+        heads = table.locator("thead th").all_text_contents()
+        bore = dict(zip(heads[1:], table.locator("tr[data-region=bore] td").all_text_contents()))
+        assert bore["max"] == "0.03" and bore["share in tolerance"] == "97 %" and bore["ref → act max"] == "0.04"
+        assert bore["verdict"] == "FAIL" and table.locator("tr[data-region='face 2'] .badge").text_content() == "PASS"
         section = page.locator("section[aria-label=Alignment]")
         section.wait_for()
         rows = {r.locator("th").text_content(): r.locator("td").all_text_contents()

@@ -187,15 +187,25 @@ function alignmentSection(alignment) {
     matrix.length ? table("Transform (4×4, row-major)", ["", "1", "2", "3", "4"], matrix) : null);
 }
 
-// summary.regions: a list of regions, or regions by name, each a flat record of figures.
+// summary.regions: one record per region of the reference (services.stats.region_statistics): name, area,
+// count, min, mean, max, rms, share_in_tolerance, verdict {pass, outcome}, reference_to_actual {...}.
 function regionsSection(regions) {
   if (!regions) return null;
   const list = Array.isArray(regions) ? regions : Object.entries(regions).map(([name, r]) => ({ name, ...r }));
   if (!list.length) return null;
-  const keys = [...new Set(list.flatMap((r) => Object.keys(r).filter((k) => typeof r[k] !== "object" || r[k] === null)))];
-  const first = keys.includes("name") ? ["name", ...keys.filter((k) => k !== "name")] : keys;
-  return h("section", { "aria-label": "Regions" }, table("Regions", first,
-    list.map((r) => first.map((k) => (typeof r[k] === "number" ? num(r[k]) : String(r[k] ?? "–"))))));
+  const scalar = [...new Set(list.flatMap((r) => Object.keys(r).filter((k) => k !== "name"
+    && (typeof r[k] !== "object" || r[k] === null))))];
+  const back = list.some((r) => r.reference_to_actual);
+  const verdicts = list.some((r) => r.verdict);
+  const head = ["region", ...scalar.map((k) => k.replaceAll("_", " ")), ...(back ? ["ref → act max", "ref → act rms"] : []),
+    ...(verdicts ? ["verdict"] : [])];
+  const cell = (v) => (typeof v === "number" ? num(v) : String(v ?? "–"));
+  const rows = list.map((r) => h("tr", { "data-region": String(r.name) }, h("th", { scope: "row", text: String(r.name ?? "–") }),
+    scalar.map((k) => h("td", { text: k === "share_in_tolerance" ? pct(r[k]) : cell(r[k]) })),
+    back ? [h("td", { text: cell((r.reference_to_actual || {}).max) }), h("td", { text: cell((r.reference_to_actual || {}).rms) })] : [],
+    verdicts ? h("td", {}, verdictBadge(r.verdict)) : null));
+  return h("section", { "aria-label": "Regions" }, h("table", {}, h("caption", { text: "Regions" }),
+    h("thead", {}, h("tr", {}, head.map((c) => h("th", { scope: "col", text: c })))), h("tbody", {}, rows)));
 }
 
 function downloads(job) {
