@@ -103,6 +103,9 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
         # 3 settings: the form from the schema, a bad value refused inline by POST /v1/presets:validate
         page.wait_for_selector("#set-sampling-count")
         assert page.input_value("#set-sampling-count") == "200000"  # the preset's value
+        # a boolean that may be null (histogram.signed: follow distance.signed) is a choice of three
+        assert page.eval_on_selector_all("#set-histogram-signed option", "(os) => os.map((o) => o.value)") == [
+            "", "true", "false"] and page.input_value("#set-histogram-signed") == ""
         page.fill("#set-sampling-count", "-5")
         page.wait_for_selector("#set-sampling-count-error:not(:empty)")
         assert "greater than or equal to 1" in page.text_content("#set-sampling-count-error")

@@ -22,6 +22,8 @@ function kindOf(node) {
   const nullable = Boolean(node.anyOf && node.anyOf.some((n) => n.type === "null"));
   const one = options.length === 1 ? options[0] : {};
   if (one.enum) return { kind: "enum", options: one.enum, nullable };
+  // a checkbox has no third state: a boolean that may be null ("automatic") is a choice of three
+  if (one.type === "boolean" && nullable) return { kind: "enum", options: [true, false], nullable };
   if (["boolean", "number", "integer", "string"].includes(one.type)) return { kind: one.type, nullable };
   return { kind: "json", nullable };
 }
@@ -33,6 +35,7 @@ const show = (value) => (value === null || value === undefined ? "" : typeof val
 function read(kind, nullable, text) {
   const t = text.trim();
   if (t === "" && nullable) return null;
+  if (kind.kind === "enum" && typeof kind.options[0] === "boolean") return t === "true";
   if (kind.kind === "number" || kind.kind === "integer") return t !== "" && !Number.isNaN(Number(t)) ? Number(t) : t;
   if (kind.kind === "json") { try { return JSON.parse(t); } catch { return t; } }
   return text;
@@ -61,7 +64,8 @@ export function settingsForm(schema, preset, name, changed) {
       let input;
       if (kind.kind === "enum") {
         input = h("select", { id }, (kind.nullable ? [""] : []).concat(kind.options)
-          .map((o) => h("option", { value: o, text: o === "" ? "(none)" : o, selected: show(initial) === o })));
+          .map((o) => h("option", { value: String(o), text: o === "" ? "(none)" : String(o),
+            selected: show(initial) === String(o) })));
       } else if (kind.kind === "boolean") {
         input = h("input", { id, type: "checkbox", checked: initial === true });
       } else {
