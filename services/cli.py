@@ -220,9 +220,10 @@ def _need_service_extra(command: str) -> None:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from services.pipeline import kernels_compiled, run_comparison
+    from services.pipeline import kernels_compiled
     from services.presets import parse_set, resolve
     from services.stages import COMPARISON_STAGES
+    from services.streaming import compare
 
     if args.out.exists() and not args.out.is_dir():
         raise AbstandInputError(f"--out {args.out}: exists and is not a folder")
@@ -241,7 +242,7 @@ def _compare(args: argparse.Namespace) -> int:
         print(f"abstand: compiling the distance kernels once (the first run after an install or an upgrade); "
               f"later runs load them from {os.environ.get('NUMBA_CACHE_DIR', 'numba cache')}", file=sys.stderr)
     if args.quiet or not sys.stderr.isatty():
-        summary = run_comparison(args.reference, args.actual, preset, args.out)
+        summary = compare(args.reference, args.actual, preset, args.out)
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -256,7 +257,7 @@ def _compare(args: argparse.Namespace) -> int:
                     bar.update(compile_task, visible=False)
                 bar.update(tasks[stage], completed=fraction, visible=True)
 
-            summary = run_comparison(args.reference, args.actual, preset, args.out, progress)
+            summary = compare(args.reference, args.actual, preset, args.out, progress)
     code = EXIT_FAIL if "verdict" in summary and not summary["verdict"]["pass"] else EXIT_OK
     if not args.quiet:
         try:

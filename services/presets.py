@@ -297,6 +297,13 @@ class Export(_Section):
                           "the summary and verdict turns this off.")
 
 
+class Streaming(_Section):
+    enabled: bool | None = Field(None, description="null: stream a point-cloud actual (NPY, binary PLY) of more "
+                                 "than `threshold` points; true: stream any such cloud; false: never (read it whole).")
+    threshold: Int = Field(20_000_000, ge=1, description="Points above which a point-cloud actual is streamed.")
+    chunk_size: Int = Field(1_000_000, ge=1, description="Points read and measured at a time when streaming.")
+
+
 class Preset(_Section):
     """A fully resolved comparison preset."""
 
@@ -316,6 +323,7 @@ class Preset(_Section):
     glyphs: Glyphs = Field(default_factory=Glyphs)
     legend: Legend = Field(default_factory=Legend)
     export: Export = Field(default_factory=Export)
+    streaming: Streaming = Field(default_factory=Streaming)
 
     @model_validator(mode="after")
     def _tolerance_map(self) -> Preset:

@@ -1,0 +1,166 @@
+"""Point clouds read in chunks from NPY and binary PLY files (``services.surface.stream.PointSource``).
+
+Both formats declare their size before the body, so a source checks the file's length against the header
+when it is opened (a truncated file, or bytes after the body, is refused in one line before any point is
+read) and then maps the body into memory (``numpy.memmap``): a chunk is copied out of the page cache as
+float64 when it is asked for, and nothing else of the file is held. Points are converted exactly as
+:func:`services.surface.load.load_surface` converts them (float32 columns to float64), so a streamed run
+measures the same numbers as an in-memory one.
+
+XYZ text is not streamed: it declares no count, so the count is known only after a pass over the text.
+Scanner formats (E57, LAS/LAZ) have sources of their own; :data:`SOURCES` is the registry by file
+extension that :func:`open_stream` dispatches on, to which they add theirs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from services.errors import MeshError
+from services.surface.formats import _PLY_END, _PLY_ORDER, _ply_header
+from services.surface.stream import PointChunk, PointSource
+
+HEADER_BYTES = 1 << 20  # a PLY header longer than this (comments) is not a point cloud's
+
+
+def _finite(path: str, start: int, points: np.ndarray) -> np.ndarray:
+    """The chunk's points, refused (one line naming the first bad point) where any coordinate is not finite."""
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise MeshError(path, f"point {start + int(np.argmax(bad)):,} has a coordinate that is not finite")
+    return points
+
+
+def _unit(normals: np.ndarray) -> np.ndarray:
+    """Unit normals as the in-memory loader makes them; a zero or non-finite one becomes NaN."""
+    length = np.linalg.norm(normals, axis=1)
+    with np.errstate(all="ignore"):
+        unit = normals / length[:, None]
+    unit[~(np.isfinite(length) & (length > 0))] = np.nan
+    return unit
+
+
+class NpySource:
+    """An (N, 3) or (N, 6) (x y z [nx ny nz]) numeric array in an NPY file, mapped, not read.
+
+    Raises
+    ------
+    MeshError
+        Not an NPY file, a damaged header, a body shorter or longer than the header's shape, a shape
+        other than (N, 3) or (N, 6), a dtype that is not numbers, or (when its chunk is read) a point
+        that is not finite.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path, self.units = str(path), None
+        with open(path, "rb") as f:
+            if f.read(6) != b"\x93NUMPY":
+                raise MeshError(self.path, "not an NPY file (it does not start with the NPY magic bytes)")
+            f.seek(0)
+            try:
+                version = np.lib.format.read_magic(f)
+                shape, fortran, dtype = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                         else np.lib.format.read_array_header_2_0)(f)
+            except Exception as exc:  # noqa: BLE001 - numpy's header parser raises several kinds
+                raise MeshError(self.path, f"the NPY header is damaged ({str(exc).strip()[:120]})") from None
+            offset = f.tell()
+        size = Path(path).stat().st_size
+        expected = offset + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if expected != size:
+            raise MeshError(self.path, f"the NPY header declares shape {tuple(shape)} ({expected:,} bytes with the "
+                                       f"header) but the file has {size:,} bytes (truncated, or bytes after it)")
+        if dtype.hasobject or dtype.kind not in "fiu":
+            raise MeshError(self.path, f"the array has dtype {dtype}, expected numbers")
+        if len(shape) != 2 or shape[1] not in (3, 6) or fortran:
+            raise MeshError(self.path, f"the array has shape {tuple(shape)}{' (Fortran order)' if fortran else ''}, "
+                                       "expected (N, 3) or (N, 6) in C order")
+        self.count = int(shape[0])
+        self._array = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=tuple(shape))
+
+    def chunks(self, size: int) -> Iterator[PointChunk]:
+        for start in range(0, self.count, size):
+            block = self._array[start : start + size]
+            points = _finite(self.path, start, np.ascontiguousarray(block[:, :3], dtype=np.float64))
+            normals = _unit(np.asarray(block[:, 3:6], dtype=np.float64)) if block.shape[1] == 6 else None
+            yield PointChunk(points, normals)
+
+
+class PlySource:
+    """The vertices of a binary PLY file without faces (x y z, and nx ny nz, red green blue where present),
+    mapped, not read.
+
+    Raises
+    ------
+    MeshError
+        Not a PLY file, ASCII PLY (no fixed row size to map), faces or other non-empty elements, list
+        properties, no x y z, a body whose length disagrees with the header's vertex count (one line with
+        both figures), or (when its chunk is read) a point that is not finite.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path, self.units = str(path), None
+        with open(path, "rb") as f:
+            head = f.read(HEADER_BYTES)
+        if _PLY_END.search(head) is None and head.startswith(b"ply"):
+            raise MeshError(self.path, f"no 'end_header' line in the first {HEADER_BYTES:,} bytes")
+        fmt, elements, body, _ = _ply_header(Path(path), head)
+        order = _PLY_ORDER[fmt]
+        if order is None:
+            raise MeshError(self.path, "an ASCII PLY is not read in chunks (its rows have no fixed size): "
+                                       "write it as binary_little_endian, or turn streaming off")
+        others = [e for e in elements if e.name != "vertex" and e.count]
+        vertex = next((e for e in elements if e.name == "vertex"), None)
+        if others:
+            raise MeshError(self.path, f"the PLY has {others[0].count:,} {others[0].name}: only vertex-only clouds "
+                                       "are read in chunks")
+        if vertex is None or not {"x", "y", "z"} <= {p.name for p in vertex.properties}:
+            raise MeshError(self.path, "the PLY file has no 'vertex' element with x, y and z")
+        if any(p.count_type is not None for p in vertex.properties):
+            raise MeshError(self.path, "the PLY vertex element has a list property: rows of no fixed size")
+        dtype = np.dtype([(p.name, order + p.type) for p in vertex.properties])
+        size = Path(path).stat().st_size
+        expected = body + vertex.count * dtype.itemsize
+        if expected != size:
+            raise MeshError(self.path, f"the header declares {vertex.count:,} vertices ({expected:,} bytes with the "
+                                       f"header) but the file has {size:,} bytes (truncated, or bytes after it)")
+        self.count = vertex.count
+        names = set(dtype.names or ())
+        self._normals = {"nx", "ny", "nz"} <= names
+        self._colors = {"red", "green", "blue"} <= names
+        self._rows = np.memmap(path, dtype=dtype, mode="r", offset=body, shape=(self.count,))
+
+    def chunks(self, size: int) -> Iterator[PointChunk]:
+        for start in range(0, self.count, size):
+            rows = self._rows[start : start + size]
+            # column_stack then float64, as the in-memory reader converts them: the same numbers
+            points = _finite(self.path, start, np.column_stack([rows[a] for a in "xyz"]).astype(np.float64))
+            normals = (_unit(np.column_stack([rows[a] for a in ("nx", "ny", "nz")]).astype(np.float64))
+                       if self._normals else None)
+            colors = (np.column_stack([rows[a] for a in ("red", "green", "blue")]).astype(np.uint8)
+                      if self._colors else None)
+            yield PointChunk(points, normals, colors)
+
+
+SOURCES: dict[str, Callable[[str | Path], PointSource]] = {"npy": NpySource, "ply": PlySource}
+"""File extension -> the point source reading it in chunks (a constant: readers are added here in the code)."""
+
+
+def open_stream(path: str | Path) -> PointSource:
+    """The chunked source of a point-cloud file, by its extension (:data:`SOURCES`); ``MeshError`` if none."""
+    fmt = Path(path).suffix.lower().lstrip(".")
+    if fmt not in SOURCES:
+        raise MeshError(str(path), f"a .{fmt} file is not read in chunks; streamed clouds are "
+                                   + ", ".join("." + f for f in SOURCES))
+    return SOURCES[fmt](path)
+
+
+def declared_points(path: str | Path) -> int | None:
+    """The points a streamable point-cloud file declares, from its header alone; None when it is not one
+    (another format, a mesh, a file its source refuses: the in-memory loader then says why)."""
+    try:
+        return open_stream(path).count
+    except (MeshError, OSError, ValueError):
+        return None
