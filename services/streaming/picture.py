@@ -34,12 +34,23 @@ def choose(population: int, size: int, seed: int) -> np.ndarray:
     """(size,) sorted distinct int64 in [0, population), uniform over all such subsets, in O(size) memory.
 
     The distinct values of iid uniform draws are, given how many there are, a uniform subset; a uniform
-    subset of that is one of the wanted size."""
+    subset of that is one of the wanted size. Over half the population, the complement is drawn instead
+    (the draws' yield of new values stays above a half, so a few rounds do)."""
     rng = np.random.default_rng([seed, population, size])
+    if 2 * size > population:
+        chosen = np.ones(population, dtype=bool)
+        chosen[_distinct(rng, population, population - size)] = False
+        return np.flatnonzero(chosen)
+    return _distinct(rng, population, size)
+
+
+def _distinct(rng: np.random.Generator, population: int, size: int) -> np.ndarray:
     found = np.zeros(0, dtype=np.int64)
     while len(found) < size:
-        extra = rng.integers(0, population, size=int((size - len(found)) * 1.1) + 16)
-        found = np.unique(np.concatenate([found, extra]))
+        new = 1.0 - len(found) / population  # the share of a draw that is new
+        extra = rng.integers(0, population, size=int((size - len(found)) / new * 1.1) + 16)
+        found = np.sort(np.concatenate([found, extra]))
+        found = found[np.concatenate([[True], found[1:] != found[:-1]])]  # np.unique's hashing is slower
     return np.sort(rng.choice(found, size, replace=False)) if len(found) > size else found
 
 

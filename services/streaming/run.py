@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import resource
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -262,13 +262,31 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     summary["streaming"] = {
         "streamed": True, "chunk_size": chunk_size, "chunks": chunks, "points": source.count, "measured": count,
         "exported_points": len(shown.rows), "nominal_vertices_coloured": colours.coloured,
-        "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        "peak_rss_bytes": peak_rss_bytes(),
         "points_per_second": source.count / timings["total"] if timings["total"] > 0 else None,
     }
     summary["timings"] = {key: round(value, 6) for key, value in timings.items()}
     summary["artifacts"] = artifacts + [{"name": "summary.json", "content_type": "application/json"}]
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     return summary
+
+
+def peak_rss_bytes() -> int | None:
+    """The process's peak resident memory: ``VmHWM`` (Linux; ``ru_maxrss`` can carry a parent's peak through
+    exec), else ``ru_maxrss`` (kilobytes on Linux, bytes on macOS), None where neither is known."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        import resource
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    except (ImportError, OSError):
+        return None
+    return int(peak) if sys.platform == "darwin" else int(peak) * 1024
 
 
 def _numbered(chunks):

@@ -2,8 +2,10 @@
 
 Both formats declare their size before the body, so a source checks the file's length against the header
 when it is opened (a truncated file, or bytes after the body, is refused in one line before any point is
-read) and then maps the body into memory (``numpy.memmap``): a chunk is copied out of the page cache as
-float64 when it is asked for, and nothing else of the file is held. Points are converted exactly as
+read) and then reads the body a chunk at a time (``numpy.fromfile`` at the chunk's offset), so only the chunk
+is held. Not ``numpy.memmap``: the pages of a mapped file that has been read through count in the
+process's resident memory until they are unmapped, 2.4 GB for a scan of 100 million float64 points, while
+a read chunk's memory is returned when the next is read. Points are converted exactly as
 :func:`services.surface.load.load_surface` converts them (float32 columns to float64), so a streamed run
 measures the same numbers as an in-memory one.
 
@@ -43,8 +45,21 @@ def _unit(normals: np.ndarray) -> np.ndarray:
     return unit
 
 
+def _read(path: str, offset: int, row: np.dtype, count: int, size: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(first row, rows) of ``count`` fixed-size rows from byte ``offset``, ``size`` rows at a time."""
+    if size < 1:
+        raise ValueError(f"chunk size must be at least 1, got {size}")
+    with open(path, "rb") as f:
+        f.seek(offset)
+        for start in range(0, count, size):
+            rows = np.fromfile(f, dtype=row, count=min(size, count - start))
+            if len(rows) < min(size, count - start):  # the file shrank since it was opened
+                raise MeshError(path, f"the body ends after {start + len(rows):,} of the {count:,} points it declares")
+            yield start, rows
+
+
 class NpySource:
-    """An (N, 3) or (N, 6) (x y z [nx ny nz]) numeric array in an NPY file, mapped, not read.
+    """An (N, 3) or (N, 6) (x y z [nx ny nz]) numeric array in an NPY file, read a chunk at a time.
 
     Raises
     ------
@@ -78,11 +93,11 @@ class NpySource:
             raise MeshError(self.path, f"the array has shape {tuple(shape)}{' (Fortran order)' if fortran else ''}, "
                                        "expected (N, 3) or (N, 6) in C order")
         self.count = int(shape[0])
-        self._array = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=tuple(shape))
+        self._row = np.dtype((dtype, (shape[1],)))
+        self._offset = offset
 
     def chunks(self, size: int) -> Iterator[PointChunk]:
-        for start in range(0, self.count, size):
-            block = self._array[start : start + size]
+        for start, block in _read(self.path, self._offset, self._row, self.count, size):
             points = _finite(self.path, start, np.ascontiguousarray(block[:, :3], dtype=np.float64))
             normals = _unit(np.asarray(block[:, 3:6], dtype=np.float64)) if block.shape[1] == 6 else None
             yield PointChunk(points, normals)
@@ -90,7 +105,7 @@ class NpySource:
 
 class PlySource:
     """The vertices of a binary PLY file without faces (x y z, and nx ny nz, red green blue where present),
-    mapped, not read.
+    read a chunk at a time.
 
     Raises
     ------
@@ -130,11 +145,10 @@ class PlySource:
         names = set(dtype.names or ())
         self._normals = {"nx", "ny", "nz"} <= names
         self._colors = {"red", "green", "blue"} <= names
-        self._rows = np.memmap(path, dtype=dtype, mode="r", offset=body, shape=(self.count,))
+        self._row, self._offset = dtype, body
 
     def chunks(self, size: int) -> Iterator[PointChunk]:
-        for start in range(0, self.count, size):
-            rows = self._rows[start : start + size]
+        for start, rows in _read(self.path, self._offset, self._row, self.count, size):
             # column_stack then float64, as the in-memory reader converts them: the same numbers
             points = _finite(self.path, start, np.column_stack([rows[a] for a in "xyz"]).astype(np.float64))
             normals = (_unit(np.column_stack([rows[a] for a in ("nx", "ny", "nz")]).astype(np.float64))
