@@ -126,10 +126,12 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     timings["sampling"] = time.perf_counter() - clock
     report("sampling", 1.0)
     warnings = [f"reference: {text}" for text in ref.report.get("warnings", [])]
-    if preset.distance.signed and ref.faces is not None:
+    if preset.distance.signed and ref.faces is not None:  # includes waiting for the index, as in the normal run
+        clock = time.perf_counter()
         found = self_intersections(ref.vertices, ref.faces, index=caches.indexes)
         ref.report["self_intersections"] = found.report()
         warnings += [found.warning("reference")] if found.count else []
+        timings["self_intersections"] = time.perf_counter() - clock
     cloud = Surface(source.path, np.zeros((0, 3)), None, np.zeros((0, 3)), {})
     scale = {"diagonal": ref.diagonal, "of": "reference"}
     if preset.scenario == "symmetric":
@@ -209,10 +211,12 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     done = on_artifact or (lambda path: None)
     artifacts = []
     if p.export.samples:  # before the statistics, which overwrite the distances
+        clock = time.perf_counter()
         path = out_dir / f"samples_{NAME}.npz"
         np.savez(path, distance=distance, status=status, **({} if rows is None else {"row": rows}))
         artifacts.append({"name": path.name, "size": path.stat().st_size, "content_type": "application/octet-stream"})
         done(path)
+        timings["samples"] = time.perf_counter() - clock
     del rows
     clock = time.perf_counter()
     report("statistics", 0.0)
