@@ -4,7 +4,7 @@ Generates, in a scratch folder (default: a new one in /tmp, deleted afterwards u
 nominal of about --faces triangles (binary PLY) and a scan of --points points of it (NPY float64, or binary
 PLY float32 with --format ply) pushed off the surface by a normal-distributed offset, both chunk by
 chunk; then runs one streamed comparison in a fresh subprocess (the asymmetric preset with its exports,
-every point a sample: ``sampling.count`` = the points, ``streaming.enabled`` true) and reports the
+every point a sample: ``sampling.include_vertices``, ``streaming.enabled`` true) and reports the
 child's timings, throughput and peak RSS (``VmHWM`` of the child: its own high-water mark).
 
     PYTHONPATH=$PWD python bench/bench_streaming.py --points 20000000                 # CI-friendly
@@ -80,7 +80,10 @@ def child(reference: str, actual: str, out: str, points: int, chunk: int) -> Non
     from services.presets import resolve
     from services.streaming import compare
 
-    preset = resolve("asymmetric", {"sampling": {"count": points}, "streaming": {"enabled": True, "chunk_size": chunk}})
+    # every point a sample: include_vertices takes all of a cloud's points (sampling.count is held to
+    # ABSTAND_MAX_SAMPLES, a limit of the in-memory samples' size)
+    preset = resolve("asymmetric", {"sampling": {"include_vertices": True},
+                                    "streaming": {"enabled": True, "chunk_size": chunk}})
     clock = time.perf_counter()
     summary = compare(reference, actual, preset, out)
     wall = time.perf_counter() - clock
@@ -99,7 +102,7 @@ def main() -> None:
     parser.add_argument("--format", choices=("npy", "ply"), default="npy")
     parser.add_argument("--chunk", type=int, default=1_000_000)
     parser.add_argument("--dir", type=Path, default=None, help="scratch folder (default: a new one in /tmp)")
-    parser.add_argument("--keep", action="store_true", help="keep the generated files")
+    parser.add_argument("--keep", action="store_true", help="keep the generated files (and use a kept scan again)")
     parser.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -112,13 +115,16 @@ def main() -> None:
         clock = time.perf_counter()
         faces = torus_mesh(folder / "nominal.ply", args.faces)
         scan = folder / f"scan.{args.format}"
-        write_scan(scan, args.points, args.format)
+        if not (args.keep and scan.exists()):  # a kept scan of a run before is used again
+            write_scan(scan, args.points, args.format)
         made = time.perf_counter() - clock
         print(f"generated {faces:,} faces and {args.points:,} points ({scan.stat().st_size / 1e9:.2f} GB) in "
               f"{made:.0f} s", file=sys.stderr)
         run = subprocess.run([sys.executable, __file__, "--child", str(folder / "nominal.ply"), str(scan),
                               str(folder / "out"), str(args.points), str(args.chunk)],
-                             capture_output=True, text=True, check=True)
+                             stdout=subprocess.PIPE, text=True)
+        if run.returncode:
+            raise SystemExit(f"the streamed run failed (exit {run.returncode}); its stderr is above")
         result = json.loads(run.stdout.strip().splitlines()[-1])
         t = result["timings"]
         print(f"| {args.points:,} | {args.format} | {scan.stat().st_size / 1e9:.2f} | {faces:,} | {args.chunk:,} | "
