@@ -34,6 +34,7 @@ from services.alignment.align import block
 from services.alignment.rigid import identity
 from services.boundaries import on_surface_tolerance
 from services.certify import direction_bounds, plain_reason
+from services.distance.engine import DistanceResult
 from services.distance.intersections import self_intersections
 from services.errors import AbstandInputError
 from services.media import content_type
@@ -169,7 +170,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
         if every:
             found = _status(measured.distance, lower, upper, False)
             extremes.append(_extremes(measured.distance[found == KEPT]))
-            measured = type(measured)(measured.distance[pick], measured.closest[pick], measured.index[pick])
+            measured = DistanceResult(measured.distance[pick], measured.closest[pick], measured.index[pick])
         state = _status(measured.distance, lower, upper, False)
         n = len(points)
         distance[written : written + n], status[written : written + n] = measured.distance, state

@@ -284,3 +284,16 @@ def test_when_a_scan_is_streamed(tmp_path):
     assert wants_streaming(scan, resolve("asymmetric", {"streaming": {"enabled": True}}))
     assert not wants_streaming(scan, resolve("asymmetric", {"streaming": {"enabled": False, "threshold": 1}}))
     assert resolve("asymmetric").streaming.threshold == 20_000_000
+
+
+def test_the_cli_streams_a_large_cloud_and_prints_its_summary(tmp_path, capsys):
+    reference = sphere(tmp_path, 1)
+    points, normals = cloud(5000)
+    write_ply(tmp_path / "scan.ply", points, normals)
+    code = main(["compare", str(reference), str(tmp_path / "scan.ply"), "--set", "streaming.threshold=4999",
+                 "--set", "streaming.chunk_size=1234", "--set", "export.formats=[]", "--out", str(tmp_path / "out")])
+    assert code == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["streaming"]["streamed"] and summary["streaming"]["chunks"] == 5
+    assert summary["samples"]["actual_to_reference"]["actual"] == 5000  # sampling.count 200,000: every point
+    assert "actual_to_reference: 5,000 samples" in capsys.readouterr().out
