@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -134,18 +135,19 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
         warnings += [found.warning("reference")] if found.count else []
         timings["self_intersections"] = time.perf_counter() - clock
     cloud = Surface(source.path, np.zeros((0, 3)), None, np.zeros((0, 3)), {})
-    scale = {"diagonal": ref.diagonal, "of": "reference"}
+    scale: dict[str, Any] = {"diagonal": ref.diagonal, "of": "reference"}
     if preset.scenario == "symmetric":
         low, high = _bbox(source, chunk_size)
         points = np.vstack([ref.vertices.min(axis=0), ref.vertices.max(axis=0), low, high])
         scale = {"diagonal": float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))), "of": "both inputs"}
     comparison = Comparison(preset, {"reference": ref, "actual": cloud}, samples, [NAME], scale, warnings, caches)
-    on_surface = on_surface_tolerance(scale["diagonal"])
+    diagonal = float(scale["diagonal"])
+    on_surface = on_surface_tolerance(diagonal)
     every = preset.statistics.certify and threshold is not None  # the bounds need every point's distance
 
     report("distances", 0.0)
     clock = time.perf_counter()
-    lower, upper = preset.distance.absolute_bounds(scale["diagonal"])
+    lower, upper = preset.distance.absolute_bounds(diagonal)
     distance, status = np.empty(count), np.empty(count, dtype=np.uint8)
     rows = np.empty(count, dtype=np.int64) if threshold is not None else None
     tally = (VerdictTally(preset.tolerance, signed=preset.distance.signed, on_surface=on_surface)
@@ -164,12 +166,14 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
         chunks += 1
         low, high = np.minimum(low, chunk.points.min(axis=0)), np.maximum(high, chunk.points.max(axis=0))
         normals_seen |= chunk.normals is not None
-        pick = slice(None) if keys is None else np.flatnonzero(keys.random_raw(len(chunk.points)) <= threshold)
+        pick: slice | np.ndarray = slice(None)
+        if keys is not None and threshold is not None:
+            pick = np.flatnonzero(keys.random_raw(len(chunk.points)) <= threshold)
         points = chunk.points[pick]
         measured = comparison.measure_points(NAME, chunk.points if every else points, None)
         if every:
-            found = _status(measured.distance, lower, upper, False)
-            extremes.append(_extremes(measured.distance[found == KEPT]))
+            whole = _status(measured.distance, lower, upper, False)
+            extremes.append(_extremes(measured.distance[whole == KEPT]))
             measured = DistanceResult(measured.distance[pick], measured.closest[pick], measured.index[pick])
         state = _status(measured.distance, lower, upper, False)
         n = len(points)
@@ -203,7 +207,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     p = preset
     bounds = direction_bounds(source_proxy, ref, measured_proxy, everything, np.zeros(len(everything), np.uint8),
                               lambda points: (np.zeros(0), np.zeros(0, np.int64)), signed=p.distance.signed,
-                              diagonal=scale["diagonal"], reason=plain_reason(p.distance), certify=p.statistics.certify,
+                              diagonal=diagonal, reason=plain_reason(p.distance), certify=p.statistics.certify,
                               epsilon=p.statistics.certify_epsilon, band=p.tolerance)
     if every:
         bounds["measured"] = source.count  # every point of the cloud, measured in the pass
@@ -214,7 +218,10 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     if p.export.samples:  # before the statistics, which overwrite the distances
         clock = time.perf_counter()
         path = out_dir / f"samples_{NAME}.npz"
-        np.savez(path, distance=distance, status=status, **({} if rows is None else {"row": rows}))
+        if rows is None:
+            np.savez(path, distance=distance, status=status)
+        else:
+            np.savez(path, distance=distance, status=status, row=rows)
         artifacts.append({"name": path.name, "size": path.stat().st_size, "content_type": "application/octet-stream"})
         done(path)
         timings["samples"] = time.perf_counter() - clock
@@ -225,7 +232,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
                                           percentiles=p.statistics.percentiles, histogram_settings=p.histogram,
                                           on_surface=on_surface)
     del distance, status
-    stats["relative"] = relative(stats, scale["diagonal"])
+    stats["relative"] = relative(stats, diagonal)
     stats["bounds"] = bounds
     summary: dict = {
         "abstand": _versions()["abstand"],
@@ -314,7 +321,7 @@ def _geometry_key(source: PointSource, chunk_size: int) -> int:
     """``services.surface.sampling.surface_key`` of the cloud, a chunk at a time (the same digest)."""
     digest = hashlib.sha256()
     for chunk in source.chunks(chunk_size):
-        digest.update(np.ascontiguousarray(chunk.points, dtype="<f8"))
+        digest.update(np.ascontiguousarray(chunk.points, dtype="<f8").data)
     return int.from_bytes(digest.digest()[:8], "little")
 
 

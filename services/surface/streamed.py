@@ -69,6 +69,10 @@ class NpySource:
         that is not finite.
     """
 
+    path: str
+    count: int
+    units: str | None
+
     def __init__(self, path: str | Path):
         self.path, self.units = str(path), None
         with open(path, "rb") as f:
@@ -114,6 +118,10 @@ class PlySource:
         properties, no x y z, a body whose length disagrees with the header's vertex count (one line with
         both figures), or (when its chunk is read) a point that is not finite.
     """
+
+    path: str
+    count: int
+    units: str | None
 
     def __init__(self, path: str | Path):
         self.path, self.units = str(path), None
