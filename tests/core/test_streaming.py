@@ -154,7 +154,8 @@ def test_the_in_place_statistics_are_those_of_stats_bit_for_bit(signed, histogra
     rng = np.random.default_rng(5)
     distance = rng.normal(scale=0.01, size=100_003)
     distance[::17] = 0.0
-    distance[::29] = 1e-14  # on the surface
+    distance[::29] = 1e-14  # on the surface: binned as 0, above the edge at 0
+    distance[::31] = -1e-14  # ... and so are these, below it
     status = np.where(rng.random(len(distance)) < 0.1, 3, KEPT).astype(np.uint8)
     distance[status == 3] = np.nan
     kwargs = dict(signed=signed, percentiles=[1, 99.9], histogram_settings=histogram, on_surface=1e-12)
