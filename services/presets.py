@@ -346,6 +346,13 @@ class Units(_Section):
         "unit than the reference is scaled into the reference's before alignment.")
 
 
+class Streaming(_Section):
+    enabled: bool | None = Field(None, description="null: stream a point-cloud actual (NPY, binary PLY) of more "
+                                 "than `threshold` points; true: stream any such cloud; false: never (read it whole).")
+    threshold: Int = Field(20_000_000, ge=1, description="Points above which a point-cloud actual is streamed.")
+    chunk_size: Int = Field(1_000_000, ge=1, description="Points read and measured at a time when streaming.")
+
+
 class Preset(_Section):
     """A fully resolved comparison preset."""
 
@@ -370,6 +377,7 @@ class Preset(_Section):
     export: Export = Field(default_factory=Export)
     report: Report = Field(default_factory=Report)
     units: Units = Field(default_factory=Units)
+    streaming: Streaming = Field(default_factory=Streaming)
 
     @model_validator(mode="after")
     def _tolerance_map(self) -> Preset:
