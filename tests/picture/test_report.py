@@ -30,6 +30,18 @@ RECTS = ("[...document.querySelectorAll('model-viewer .hotspot')].map(h => { con
          "return [r.left, r.top, r.right, r.bottom]; })")
 
 
+def settled_rects(page, quiet_ms: int = 400, within_ms: int = 30_000) -> list:
+    """The labels' boxes once the camera has come to rest: two reads ``quiet_ms`` apart that agree."""
+    before = page.evaluate(RECTS)
+    for _ in range(within_ms // quiet_ms):
+        page.wait_for_timeout(quiet_ms)
+        now = page.evaluate(RECTS)
+        if now == before:
+            return now
+        before = now
+    raise AssertionError(f"the 3D view's labels still moved after {within_ms} ms")
+
+
 @pytest.fixture(scope="module")
 def job_run(meshes_dir, tmp_path_factory) -> dict:
     """The job's manifest and its artifacts fetched from the store into a folder."""
@@ -218,10 +230,9 @@ def test_the_html_report_shows_its_3d_view_offline(job_run, tmp_path):
             shot = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB")).astype(int)
             hotspots = page.locator("model-viewer .hotspot").count()
             # the labels of the 3D view are kept apart too, also once the camera has turned
-            rects = [page.evaluate(RECTS)]
+            rects = [settled_rects(page)]
             page.evaluate("document.querySelector('model-viewer').cameraOrbit = '120deg 60deg auto'")
-            page.wait_for_timeout(1500)
-            rects.append(page.evaluate(RECTS))
+            rects.append(settled_rects(page))
         finally:
             browser.close()
     Image.fromarray(shot.astype(np.uint8)).save(tmp_path / "viewer.png")

@@ -176,8 +176,16 @@ DECLUTTER = """<script>
       placed.push({l: r.left, r: r.right, t: r.top + shift, b: r.bottom + shift});
     });
   }
-  for (const event of ["load", "camera-change"]) viewer.addEventListener(event, () => requestAnimationFrame(declutter));
-  window.addEventListener("resize", () => requestAnimationFrame(declutter));
+  // model-viewer moves the hotspots in its own frame callback, which may run after ours: once the camera has
+  // come to rest, place the labels again from their final positions
+  let settle = 0;
+  const soon = () => {
+    requestAnimationFrame(declutter);
+    clearTimeout(settle);
+    settle = setTimeout(() => requestAnimationFrame(declutter), 150);
+  };
+  for (const event of ["load", "camera-change"]) viewer.addEventListener(event, soon);
+  window.addEventListener("resize", soon);
 })();
 </script>"""
 
