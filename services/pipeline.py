@@ -45,10 +45,19 @@ from services.results import (
     DirectionResult,
 )
 from services.stages import Progress, no_progress
-from services.stats import direction_statistics, relative, symmetric_statistics, verdict
+from services.stats import (
+    direction_statistics,
+    pose_robustness,
+    pose_shift,
+    relative,
+    symmetric_statistics,
+    verdict,
+)
 from services.surface.load import DEFAULT_CACHE_BYTES, Surface, SurfaceCache, load_surface
 from services.surface.normals import vertex_normals
 from services.surface.sampling import Samples, planned_count, sample_surface
+
+POSE_SIGMA = 2.0  # standard deviations the pose is moved by for the verdict's pose_robust
 
 
 @dataclass
@@ -383,7 +392,7 @@ def run_comparison(
     clock = time.perf_counter()
     report("statistics", 0.0)
     summary = _summarise(results, comparison.surfaces, comparison.samples, preset, comparison.scale,
-                         comparison.warnings, bounds)
+                         comparison.warnings, bounds, comparison.alignment)
     summary["alignment"] = comparison.alignment
     timings["statistics"] = time.perf_counter() - clock
     report("statistics", 1.0)
@@ -549,8 +558,26 @@ def _bounds(comparison: Comparison, r: DirectionResult) -> dict:
                             band=p.tolerance if r.name == "actual_to_reference" else None)
 
 
+def _pose_robust(r: DirectionResult, surfaces: dict[str, Surface], preset: Preset, alignment: dict,
+                 nominal: dict, options: dict) -> dict | None:
+    """The verdict's ``pose_robust``: whether its outcome holds with the pose moved by ``POSE_SIGMA`` standard
+    deviations along its weakest direction (``services.stats.pose_robustness``); None without an uncertainty."""
+    spread = alignment.get("uncertainty")
+    if not spread or "covariance" not in spread:
+        return None
+    actual, reference = surfaces["actual"], surfaces["reference"]
+    # the actual's surface lies in the convex hull of its vertices: the farthest vertex is its farthest point
+    radius = float(np.sqrt(((actual.vertices - np.asarray(spread["centre"])) ** 2).sum(axis=1).max()))
+    shift = pose_shift(spread["covariance"], radius, POSE_SIGMA)
+    closed = reference.faces is not None and bool(reference.report.get("watertight")) and bool(
+        reference.report.get("consistently_oriented"))
+    return pose_robustness(r.result.distance, r.status, r.samples.points, preset.tolerance,
+                           signed=preset.distance.signed, shift=shift, sigma=POSE_SIGMA,
+                           lipschitz=closed or not preset.distance.signed, nominal=nominal["outcome"], **options)
+
+
 def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings: list[str],
-               bounds: dict | None = None) -> dict:
+               bounds: dict | None = None, alignment: dict | None = None) -> dict:
     # |d| up to this is on the surface (services.boundaries): in the signed shares, the histogram, the verdict
     scale = {**scale, "on_surface": on_surface_tolerance(scale["diagonal"])}
     directions = {}
@@ -583,11 +610,13 @@ def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings
             summary["hausdorff_bounds"] = hausdorff_bounds(*(bounds[name] for name in DIRECTIONS))
     if preset.tolerance is not None:
         r = results["actual_to_reference"]
-        summary["verdict"] = verdict(
-            r.result.distance, r.status, r.samples.points, preset.tolerance, signed=preset.distance.signed,
-            on_surface=scale["on_surface"], bounds=None if bounds is None else bounds[r.name],
-            area_weighted=r.samples.face >= 0, confidence=preset.statistics.confidence,
-        )
+        options = dict(on_surface=scale["on_surface"], bounds=None if bounds is None else bounds[r.name],
+                       area_weighted=r.samples.face >= 0, confidence=preset.statistics.confidence)
+        summary["verdict"] = verdict(r.result.distance, r.status, r.samples.points, preset.tolerance,
+                                     signed=preset.distance.signed, **options)
+        if alignment is not None and alignment.get("mode", "none") != "none":
+            summary["verdict"]["pose_robust"] = _pose_robust(r, surfaces, preset, alignment, summary["verdict"],
+                                                             options)
     # "name": the file as its user knows it (the service names its local copies after the uploaded files)
     summary["inputs"] = {role: dict(s.report, name=Path(s.path).name) for role, s in surfaces.items()}
     summary["samples"] = {

@@ -290,3 +290,63 @@ def _decide_bounds(bounds: dict | None, top: float | None, bottom: float | None)
                 "band's edge lies within them: a smaller statistics.certify_epsilon decides it")
     return ("every sample is in the band, but the refinement stopped at its budget (services.certify.BUDGET exact "
             "distances) before the bounds decided it: the band's edge lies very near the true extreme")
+
+
+def pose_shift(covariance, radius: float, sigma: float = 2.0) -> dict:
+    """How far a pose ``sigma`` standard deviations off along its weakest directions moves a point.
+
+    Parameters
+    ----------
+    covariance : (6, 6) the pose's covariance (``alignment.uncertainty.covariance``: rx ry rz in radians,
+        tx ty tz in input units; a turn about the fit's centre, then a translation)
+    radius : float, the largest distance of a point of the actual from that centre (input units)
+    sigma : float, the number of standard deviations
+
+    Returns
+    -------
+    dict: ``max_shift`` (input units), the largest over the covariance's eigenvectors ``e`` of
+    ``sigma * sd(e) * (|translation of e| + radius * |rotation of e|)``: a turn by ``theta`` about the
+    centre and a translation ``t`` move a point at distance ``r`` from the centre by at most
+    ``|t| + theta * r``; and ``direction`` (that motion as ``translation`` and ``rotation_deg``).
+
+    The eigenvectors are those of the covariance in the coordinates ``[radius * w, t]`` (both lengths), so
+    that the weakest direction is the one whose standard deviation moves the actual's points furthest.
+    """
+    cov = np.asarray(covariance, dtype=float)
+    unit = np.r_[np.full(3, radius), np.ones(3)]
+    values, vectors = np.linalg.eigh(cov * np.outer(unit, unit))
+    best, direction = 0.0, np.zeros(6)
+    for value, vector in zip(values, vectors.T):
+        step = sigma * math.sqrt(max(float(value), 0.0)) * vector  # [radius * w, t]
+        shift = float(np.linalg.norm(step[:3]) + np.linalg.norm(step[3:]))
+        if shift > best:
+            best, direction = shift, step
+    turn = direction[:3] / radius if radius > 0 else np.zeros(3)
+    return {"max_shift": best, "direction": {"translation": [float(x) for x in direction[3:]],
+                                             "rotation_deg": [math.degrees(float(x)) for x in turn]}}
+
+
+def pose_robustness(distance: np.ndarray, status: np.ndarray, points: np.ndarray, tolerance: Tolerance, *,
+                    signed: bool, shift: dict, sigma: float, lipschitz: bool, nominal: str, **verdict_options) -> dict:
+    """Whether the verdict's ``outcome`` holds with the pose moved by ``shift`` (:func:`pose_shift`).
+
+    Moving the pose by ``max_shift = s`` moves every point of the actual by at most ``s``, and the distance
+    to the reference is 1-Lipschitz (the signed one to a closed, consistently oriented reference:
+    ``services.certify``), so every deviation, sampled or bounded, changes by at most ``s``. The outcome
+    with the band narrowed by ``s`` is then what the moved pose gives at worst (what is in the narrowed
+    band stays in the band), and with it widened by ``s`` at best; the verdict holds when both are the
+    outcome at the fitted pose. With an unsigned band whose lower edge is at most 0 that edge is kept
+    (``|d| >= 0`` whatever the pose). ``lipschitz`` False (signed distances to an open reference, whose sign
+    may flip off the surface) makes the answer not certified; ``verdict_options`` go to :func:`verdict`.
+    """
+    s = float(shift["max_shift"])
+    keep_lower = not signed and tolerance.lower <= 0.0
+    narrowed = tolerance.model_copy(update={"lower": tolerance.lower if keep_lower else tolerance.lower + s,
+                                            "upper": tolerance.upper - s})
+    widened = tolerance.model_copy(update={"lower": tolerance.lower - s, "upper": tolerance.upper + s})
+    worst = verdict(distance, status, points, narrowed, signed=signed, **verdict_options)["outcome"]
+    best = verdict(distance, status, points, widened, signed=signed, **verdict_options)["outcome"]
+    at_shift = worst if worst != nominal else best
+    return {"holds": worst == nominal and best == nominal, "sigma": sigma, "max_shift": s,
+            "outcome_at_shift": at_shift, "outcomes": {"band_narrowed": worst, "band_widened": best},
+            "direction": shift["direction"], "certified": lipschitz}

@@ -73,7 +73,8 @@ def align(reference: Surface, actual: Surface, settings, *, index: IndexCache | 
         rps_points = [p.model_dump() if hasattr(p, "model_dump") else dict(p) for p in settings.reference_points]
         solved = reference_point_fit(rps_points)
         spread = None if solved["sigma2"] is None else uncertainty(solved["hessian"], solved["sigma2"],
-                                                                   np.ones(6, bool), np.zeros((6, 0)), solved["scale"])
+                                                                   np.ones(6, bool), np.zeros((6, 0)), solved["scale"],
+                                                                   solved["centre"])
         return moved(actual, solved["transform"]), block(
             "reference_points", solved["transform"], iterations=solved["iterations"], converged=solved["converged"],
             rms=solved["rms"], inliers=1.0, uncertainty=spread)
@@ -97,7 +98,7 @@ def align(reference: Surface, actual: Surface, settings, *, index: IndexCache | 
     return moved(actual, fit.transform), block(
         "best_fit", fit.transform, iterations=fit.iterations, converged=fit.converged, rms=fit.rms,
         inliers=fit.inliers, unconstrained=name_directions(fit.weak),
-        uncertainty=uncertainty(fit.hessian, fit.sigma2, fit.free, fit.weak, fit.scale),
+        uncertainty=uncertainty(fit.hessian, fit.sigma2, fit.free, fit.weak, fit.scale, centre),
         centre=centre.tolist())
 
 

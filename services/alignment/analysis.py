@@ -85,12 +85,19 @@ def _canonical(axis: np.ndarray) -> list[float]:
     return [float(x) for x in a]
 
 
-def uncertainty(h: np.ndarray, sigma2: float, free: np.ndarray, weak: np.ndarray, scale: float) -> dict:
-    """Standard deviations of the pose's translation (input units) and rotation (degrees) about each axis.
+def uncertainty(h: np.ndarray, sigma2: float, free: np.ndarray, weak: np.ndarray, scale: float,
+                centre: np.ndarray) -> dict:
+    """Standard deviations of the pose's translation (input units) and rotation (degrees) about each axis,
+    and the whole covariance.
 
     ``cov = sigma^2 H^+`` over the strong directions: the textbook linearised estimate, which takes the
     residuals as independent with variance ``sigma2`` (the fit's ``sum r^2 / (n - dof)``). A component
     that a locked or weak direction reaches (more than 1e-3 of it) is not estimated: null.
+
+    ``covariance`` (6 x 6, order rx ry rz tx ty tz; radians and input units) is that of a small motion
+    after the pose: a turn by the rotation vector ``w`` about ``centre`` (3,) (reference frame), then the
+    translation ``v``. It is zero along locked and held (weak) directions: those the geometry does not
+    determine move no point off the surface to first order.
     """
     cov = np.zeros((6, 6))
     idx = np.flatnonzero(free)
@@ -105,4 +112,7 @@ def uncertainty(h: np.ndarray, sigma2: float, free: np.ndarray, weak: np.ndarray
     known = free & (reach <= 1e-3)
     rotation = [math.degrees(std[i] / scale) if known[i] else None for i in range(3)]
     translation = [float(std[i]) if known[i] else None for i in range(3, 6)]
-    return {"translation": translation, "rotation_deg": rotation}
+    unit = np.r_[np.full(3, 1.0 / scale), np.ones(3)]  # [scale * w, v] -> [w (radians), v]
+    physical = cov * np.outer(unit, unit)
+    return {"translation": translation, "rotation_deg": rotation, "covariance": physical.tolist(),
+            "centre": [float(c) for c in centre]}

@@ -88,7 +88,7 @@ def _start(reference: np.ndarray, actual: np.ndarray) -> np.ndarray:
 
 def reference_point_fit(points: list[dict], max_iterations: int = 50) -> dict:
     """Solve the RPS equations; returns transform (4, 4), iterations, converged, rms, residuals (m,), sigma2,
-    hessian (6, 6) and scale (for :func:`services.alignment.analysis.uncertainty`)."""
+    hessian (6, 6), scale and centre (3,) (for :func:`services.alignment.analysis.uncertainty`)."""
     check_determined(points)
     reference, actual, rows = _arrays(points)
     target = np.array([reference[i, k] for i, k in rows])
@@ -121,4 +121,4 @@ def reference_point_fit(points: list[dict], max_iterations: int = 50) -> dict:
     return {"transform": transform, "iterations": iterations, "converged": converged,
             "rms": float(np.sqrt(np.mean(residual**2))), "residuals": residual,
             "sigma2": float(residual @ residual) / dof if dof > 0 else None,
-            "hessian": jac.T @ jac, "scale": scale}
+            "hessian": jac.T @ jac, "scale": scale, "centre": centre}
