@@ -36,6 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from services.alignment.align import align, moved  # noqa: E402
+from services.alignment.kernels import warm_up as warm_up_alignment  # noqa: E402
 from services.alignment.rigid import apply, pose, rotation_matrix, rotation_vector  # noqa: E402
 from services.distance.engine import surface_distances  # noqa: E402
 from services.distance.index import IndexCache  # noqa: E402
@@ -97,12 +98,12 @@ def open3d_icp(points, reference, start, noise, diagonal):
     return np.asarray(result.transformation), time.perf_counter() - clock
 
 
-def scans(cases: int, start_deg: float, start_shift: float) -> None:
+def scans(cases: int, start_deg: float, start_shift: float, meshes: list[str]) -> None:
     print(f"\n## partial noisy scans, {cases} per mesh, the same start pose for both ({start_deg} degrees, "
           f"{start_shift} diagonals off; medians)\n")
     print("| mesh | method | translation error / noise | rotation error (deg) | mean kept abs(d) / expected | time (s) |")
     print("| --- | --- | ---: | ---: | ---: | ---: |")
-    for name in MESHES:
+    for name in meshes:
         reference = load_surface(shared_meshes_dir() / name)
         diagonal = reference.diagonal
         noise = 1e-3 * diagonal
@@ -134,7 +135,7 @@ def scans(cases: int, start_deg: float, start_shift: float) -> None:
             print(f"| {name} | {label} | {m[0]:.3f} | {m[1]:.4f} | {m[2]:.3f} | {m[3]:.2f} |", flush=True)
 
 
-def large() -> None:
+def large(repeats: int) -> None:
     reference = load_surface(shared_meshes_dir() / "ogre.obj")
     diagonal = reference.diagonal
     rng = np.random.default_rng(3000)
@@ -144,37 +145,44 @@ def large() -> None:
     scan_points = apply(np.linalg.inv(truth), points)
     cache = IndexCache()
     cache.tree(reference.vertices, reference.faces, False)  # built once, as the comparison's would be
-    clock = time.perf_counter()
-    _, block = align(reference, Surface("scan", scan_points, None, np.zeros_like(scan_points), {}),
-                     resolve("scan-to-cad").alignment, index=cache)
-    aligned = time.perf_counter() - clock
-    moved_points = apply(np.array(block["transform"]), scan_points)
-    clock = time.perf_counter()
-    surface_distances(moved_points, reference.vertices, reference.faces, index=cache)
-    distances = time.perf_counter() - clock
-    shift, turn = errors(np.array(block["transform"]), truth, points.mean(axis=0), diagonal)
+    scan = Surface("scan", scan_points, None, np.zeros_like(scan_points), {})
     print("\n## 1M-point scan against ogre.obj (124k faces), scan-to-cad (initial = global, trim 0.1)\n")
-    print(f"alignment {aligned:.2f} s ({block['iterations']} iterations, converged {block['converged']}), "
-          f"distances of the same 1M points {distances:.2f} s: ratio {aligned / distances:.1f}; "
-          f"translation error {shift * diagonal / (1e-3 * diagonal):.3f} noise, rotation error {turn:.4f} deg")
+    print("| run | alignment (s) | iterations | converged | distances (s) | ratio | translation error / noise | rotation error (deg) |")
+    print("| ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |")
+    ratios = []
+    for run in range(repeats):  # alternately, so that a change of the machine's load touches both alike
+        clock = time.perf_counter()
+        _, block = align(reference, scan, resolve("scan-to-cad").alignment, index=cache)
+        aligned = time.perf_counter() - clock
+        moved_points = apply(np.array(block["transform"]), scan_points)
+        clock = time.perf_counter()
+        surface_distances(moved_points, reference.vertices, reference.faces, index=cache)
+        distances = time.perf_counter() - clock
+        ratios.append(aligned / distances)
+        shift, turn = errors(np.array(block["transform"]), truth, points.mean(axis=0), diagonal)
+        print(f"| {run + 1} | {aligned:.2f} | {block['iterations']} | {block['converged']} | {distances:.2f} | "
+              f"{aligned / distances:.1f} | {shift * diagonal / (1e-3 * diagonal):.3f} | {turn:.4f} |", flush=True)
+    print(f"\nmedian ratio {np.median(ratios):.1f}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", choices=["exact", "scans", "large"])
     parser.add_argument("--poses", type=int, default=40)
-    parser.add_argument("--meshes", default=",".join(MESHES), help="comma-separated shared meshes (exact)")
+    parser.add_argument("--meshes", default=",".join(MESHES), help="comma-separated shared meshes (exact, scans)")
     parser.add_argument("--cases", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3, help="runs of the 1M-point case (large)")
     parser.add_argument("--start-deg", type=float, default=5.0)
     parser.add_argument("--start-shift", type=float, default=0.02)
     args = parser.parse_args()
     surface_distances(np.zeros((1, 3)), np.eye(3), np.array([[0, 1, 2]]))  # compile / load the kernels first
+    warm_up_alignment()
     if args.only in (None, "exact"):
         exact(args.poses, args.meshes.split(","))
     if args.only in (None, "scans"):
-        scans(args.cases, args.start_deg, args.start_shift)
+        scans(args.cases, args.start_deg, args.start_shift, args.meshes.split(","))
     if args.only in (None, "large"):
-        large()
+        large(args.repeats)
 
 
 if __name__ == "__main__":

@@ -428,13 +428,15 @@ def _warm_up(preset: Preset) -> float:
 
 
 def warm_up_kernels(*, signed: bool = True, pictures: bool = True) -> None:
-    """Compile (or load from numba's cache) the kernels a run calls: distances, sampling, certified
-    bounds, and with ``signed`` the self-intersection check of a signed run's target, with ``pictures``
+    """Compile (or load from numba's cache) the kernels a run calls: distances, sampling, the best fit's,
+    certified bounds, and with ``signed`` the self-intersection check of a signed run's target, with ``pictures``
     the preview's rasteriser. A worker calls it with every part before it forks its pool children."""
+    from services.alignment.kernels import warm_up as warm_up_alignment
     from services.certify import warm_up as warm_up_certify
     from services.surface.sampling import warm_up as warm_up_sampling
 
     warm_up()
+    warm_up_alignment()
     warm_up_sampling()
     warm_up_certify()
     if signed:

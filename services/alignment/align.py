@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 
 from services.alignment.analysis import name_directions, uncertainty
-from services.alignment.fit import Pinned, best_fit, face_normals
+from services.alignment.fit import PRECISION, Pinned, best_fit, face_normals
 from services.alignment.initial import initial_pose, mesh_moments, point_moments
 from services.alignment.rigid import apply, describe, identity, rigidity_problem, rotate
 from services.alignment.rps import reference_point_fit
@@ -94,7 +94,7 @@ def align(reference: Surface, actual: Surface, settings, *, index: IndexCache | 
                              diagonal=diagonal, centre=centre, trim=settings.trim, index=pinned)
     fit = best_fit(points, reference.vertices, reference.faces, start=start, centre=centre, diagonal=diagonal,
                    trim=settings.trim, locked=settings.locked, max_iterations=settings.max_iterations,
-                   tolerance=settings.tolerance, index=pinned, normals=normals, seed=seed)
+                   tolerance=settings.tolerance, index=pinned, normals=normals, seed=seed, precision=PRECISION)
     return moved(actual, fit.transform), block(
         "best_fit", fit.transform, iterations=fit.iterations, converged=fit.converged, rms=fit.rms,
         inliers=fit.inliers, unconstrained=name_directions(fit.weak),

@@ -15,7 +15,16 @@ outliers do not pull the fit.
 
 A growing subsample: the iterations start on a few thousand points (fixed seed) and the subsample grows
 eightfold whenever the pose stops moving by more than what that subsample can resolve, up to all points:
-the last iterations are exact, on every point.
+the last iterations are exact, on every point. What a subsample resolves is its statistical precision:
+a step of ``x`` (the fit's coordinates) is ``sqrt(x^T H x / sigma^2)`` standard deviations of the pose
+that subsample determines (``H = J^T J`` of its kept points, ``sigma^2`` their residual variance). With
+``precision`` the subsample grows once a step is within one standard deviation, and the fit on all points
+ends once a step is within ``precision`` of them (the pose is then known as well as its points' noise
+allows; a noise-free fit has no such floor and runs to ``tolerance``). Without it (the initial pose's
+short candidate fits) a subsample grows once no point moves more than ``rms / sqrt(m)``.
+
+Each level's points are sorted once in the engine's processing order (the pose changes little within a
+level, so the locality holds) and the per-point work runs in :mod:`services.alignment.kernels`.
 """
 
 from __future__ import annotations
@@ -27,12 +36,16 @@ from typing import cast
 import numpy as np
 
 from services.alignment.analysis import held_step
-from services.alignment.rigid import AXES, about_centre, apply, compose, plane_rows, rotation_matrix, rotation_vector
-from services.distance.engine import surface_distances
+from services.alignment.kernels import normal_equations, place, tangent_planes
+from services.alignment.rigid import AXES, about_centre, apply, compose, rotation_matrix, rotation_vector
+from services.distance.engine import processing_order, surface_distances
 from services.distance.index import IndexCache, mesh_index
 
 FIRST = 4096  # points of the first subsample
 GROWTH = 8  # how much the subsample grows at each level
+# a step on all points within this many standard deviations of the pose ends a fit that asks for it: the
+# pose is then known to the statistical precision of its points, and further passes would not improve it
+PRECISION = 1.0
 EDGE = 1e-9  # |cos| between (p - q) / |p - q| and the face normal below 1 - EDGE: q is on an edge or a vertex
 
 
@@ -44,7 +57,8 @@ class Fit:
     ----------
     transform : (4, 4) float, actual -> reference
     iterations : int
-    converged : bool, the last step on all points moved no point by more than ``tolerance * diagonal``
+    converged : bool, the last step on all points moved no point by more than ``tolerance * diagonal``, or
+        (with ``precision``) was within ``precision`` standard deviations of the pose
     rms : float, root mean square of the kept points' distances at the last iteration (input units)
     inliers : float, kept fraction of the points
     hessian : (6, 6) float, ``J^T J`` of the kept points at the last iteration (coordinates of ``plane_rows``)
@@ -96,7 +110,7 @@ def free_mask(locked) -> np.ndarray:
 def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, start: np.ndarray,
              centre: np.ndarray, diagonal: float, trim: float = 0.0, locked=(), max_iterations: int = 100,
              tolerance: float = 1e-9, index: IndexCache | Pinned | None = None, normals: np.ndarray | None = None,
-             first: int = FIRST, seed: int = 0) -> Fit:
+             first: int = FIRST, seed: int = 0, precision: float | None = None) -> Fit:
     """Move ``points`` (actual coordinates) onto the mesh; returns the pose actual -> reference.
 
     Parameters
@@ -113,6 +127,9 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
     index : IndexCache or Pinned, where the reference's BVH is (or will be) kept
     normals : (F, 3) float, the faces' unit normals, if already known
     first, seed : size of the first subsample and the seed of the subsample's order
+    precision : float, optional; also converged when a step on all points is at most this many standard
+        deviations of the pose (``sqrt(x^T H x / sigma^2)``): further steps would move the pose by less than
+        its own uncertainty. None: only ``tolerance`` ends the fit (exact copies have no uncertainty anyway)
     """
     unknown = set(locked) - set(AXES)
     if unknown:
@@ -126,55 +143,60 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
     rotations_locked = not free[:3].all()
     r, t = np.eye(3), np.zeros(3)
     m = min(n_points, max(first, 1))
-    base = apply(start, points[order[:m]])
+    base = _level(start, points, order, m)
     iterations, converged = 0, False
     hessian, sigma2, rms, kept_fraction = np.zeros((6, 6)), 0.0, math.nan, 0.0
     weak = np.zeros((6, 0))
+    lever, p = np.empty_like(base), np.empty_like(base)
+    reach = _reach(base, centre)  # a turn keeps the points' distances from the centre: once per subsample
     while iterations < max_iterations:
         iterations += 1
-        lever = (base - centre) @ r.T
-        p = lever + centre + t
+        place(base, r, centre, t, lever, p)
         # the engine asks its index for tree() alone: the pinned one answers it without hashing the mesh
-        found = surface_distances(p, vertices, faces, index=cast(IndexCache, index))
-        normal, residual = plane_normals(p, found.closest, found.distance, fn[found.index], diagonal)
+        found = surface_distances(p, vertices, faces, index=cast(IndexCache, index), ordered=True)
+        normal, residual = np.empty_like(p), np.empty(m)
+        tangent_planes(p, found.closest, found.distance, found.index, fn, 1e-12 * diagonal, EDGE, normal, residual)
         keep = _trimmed(residual, trim)
-        rows = plane_rows(lever[keep], normal[keep], np.zeros(3), scale)
-        res = residual[keep]
-        hessian = rows.T @ rows
-        step, weak = held_step(hessian, rows.T @ res, free)
+        hessian, gradient, squares = normal_equations(lever, normal, residual, keep, scale)
+        step, weak = held_step(hessian, gradient, free)
         dof = int(free.sum()) - weak.shape[1]
-        sigma2 = float(res @ res) / max(len(res) - dof, 1)
-        rms = float(np.sqrt(np.mean(res * res))) if len(res) else math.nan
-        kept_fraction = len(res) / max(m, 1)
+        sigma2 = squares / max(len(keep) - dof, 1)
+        rms = math.sqrt(squares / len(keep)) if len(keep) else math.nan
+        kept_fraction = len(keep) / max(m, 1)
         w, v = step[:3] / scale, step[3:]
-        moved = float(np.linalg.norm(w)) * float(np.sqrt((lever * lever).sum(axis=1).max())) + float(np.linalg.norm(v))
+        moved = float(np.linalg.norm(w)) * reach + float(np.linalg.norm(v))
+        # the step in standard deviations of the pose this subsample determines (inf without residuals)
+        deviations = math.sqrt(float(step @ hessian @ step) / sigma2) if sigma2 > 0 else math.inf
         r = rotation_matrix(w) @ r
         if rotations_locked:  # held components of the rotation vector stay zero (exactly)
             rv = rotation_vector(r)
             rv[~free[:3]] = 0.0
             r = rotation_matrix(rv)
         t = t + v
-        enough = tolerance * diagonal if m == n_points else max(tolerance * diagonal, rms / math.sqrt(m))
-        if moved <= enough:
-            if m == n_points:
+        if m == n_points:
+            if moved <= tolerance * diagonal or (precision is not None and deviations <= precision):
                 converged = True
                 break
+        elif moved <= tolerance * diagonal or (precision is not None and deviations <= 1.0) or (
+                precision is None and moved <= rms / math.sqrt(m)):
             m = min(n_points, m * GROWTH)
-            base = apply(start, points[order[:m]])
+            base = _level(start, points, order, m)
+            lever, p = np.empty_like(base), np.empty_like(base)
+            reach = _reach(base, centre)
     transform = compose(about_centre(r, t, centre), start)
     return Fit(transform, iterations, converged, rms, kept_fraction, hessian, sigma2, scale, free, weak)
 
 
-def plane_normals(p: np.ndarray, closest: np.ndarray, distance: np.ndarray, face_normal: np.ndarray,
-                  diagonal: float) -> tuple[np.ndarray, np.ndarray]:
-    """((N, 3) normals of the tangent planes, (N,) residuals ``n . (p - q)``): see the module's docstring."""
-    offset = p - closest
-    d = np.abs(distance)
-    far = d > 1e-12 * diagonal
-    direction = np.where(far[:, None], offset / np.where(far, d, 1.0)[:, None], face_normal)
-    cos = np.abs(np.einsum("ij,ij->i", direction, face_normal))
-    normal = np.where((far & (cos < 1.0 - EDGE))[:, None], direction, face_normal)
-    return normal, np.einsum("ij,ij->i", normal, offset)
+def _level(start: np.ndarray, points: np.ndarray, order: np.ndarray, m: int) -> np.ndarray:
+    """(m, 3) the subsample of ``m`` points at the start pose, in the engine's processing order: the pose
+    changes little within a level, so the order sorted once keeps the queries' locality at every iteration."""
+    base = apply(start, points[order[:m]])
+    return base[processing_order(base)]
+
+
+def _reach(base: np.ndarray, centre: np.ndarray) -> float:
+    """The largest distance of the (start-posed) points from the rotation centre."""
+    return float(np.sqrt(((base - centre) ** 2).sum(axis=1).max())) if len(base) else 0.0
 
 
 def _trimmed(residual: np.ndarray, trim: float) -> np.ndarray:
