@@ -271,10 +271,13 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
     report("loading", 1.0)
     _check_normals_available(surfaces, preset, sources={s for s, _ in plan.values()}, targets=targets)
     clock = time.perf_counter()
+    if aligning:
+        report("alignment", 0.0)
     surfaces["actual"], alignment = align(surfaces["reference"], surfaces["actual"], preset.alignment,
                                           index=caches.indexes, seed=preset.sampling.seed)
     if aligning:
         timings["alignment"] = time.perf_counter() - clock
+        report("alignment", 1.0)
         index_in_background("actual")
     warnings = _input_warnings(surfaces)
     clock = time.perf_counter()

@@ -186,7 +186,7 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
     try:  # everything from here on, imports included, may meet the time limit: the finally must run
         preset = _preset_or_none(job, settings)  # a bad preset fails in run_job, with the reason
         if preset is not None:
-            reporter.stages = jobs.job_stages(bool(preset.export.formats))
+            reporter.stages = jobs.job_stages(bool(preset.export.formats), preset.alignment.mode != "none")
             measure.start(preset)
         job = dict(job, attempt=starts)
         manifest = jobs.run_job(job, store, reporter, attempts=settings.storage_attempts,

@@ -46,6 +46,7 @@ GROWTH = 8  # how much the subsample grows at each level
 # a step on all points within this many standard deviations of the pose ends a fit that asks for it: the
 # pose is then known to the statistical precision of its points, and further passes would not improve it
 PRECISION = 1.0
+GROW_AT = 2.0  # a subsample (not yet all points) grows once the steps to come are within this many PRECISION
 EDGE = 1e-9  # |cos| between (p - q) / |p - q| and the face normal below 1 - EDGE: q is on an edge or a vertex
 
 
@@ -149,6 +150,7 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
     weak = np.zeros((6, 0))
     lever, p = np.empty_like(base), np.empty_like(base)
     reach = _reach(base, centre)  # a turn keeps the points' distances from the centre: once per subsample
+    last = math.inf  # the previous step in standard deviations (inf: none yet on this subsample)
     while iterations < max_iterations:
         iterations += 1
         place(base, r, centre, t, lever, p)
@@ -173,12 +175,17 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
             rv[~free[:3]] = 0.0
             r = rotation_matrix(rv)
         t = t + v
+        # with a steady contraction rho the steps still to come add up to rho / (1 - rho) of this one
+        rho = deviations / last if 0.0 < last < math.inf and deviations < last else math.nan
+        remaining = deviations * rho / (1.0 - rho) if rho == rho else deviations
+        last = deviations
         if m == n_points:
-            if moved <= tolerance * diagonal or (precision is not None and deviations <= precision):
+            if moved <= tolerance * diagonal or (precision is not None and remaining <= precision):
                 converged = True
                 break
-        elif moved <= tolerance * diagonal or (precision is not None and deviations <= 1.0) or (
+        elif moved <= tolerance * diagonal or (precision is not None and remaining <= GROW_AT * precision) or (
                 precision is None and moved <= rms / math.sqrt(m)):
+            last = math.inf  # a new subsample: its first step has no contraction to go by
             m = min(n_points, m * GROWTH)
             base = _level(start, points, order, m)
             lever, p = np.empty_like(base), np.empty_like(base)
