@@ -34,7 +34,7 @@ from services.distance.intersections import warm_up as warm_up_intersections
 from services.errors import MeshError
 from services.limits import Limits, check_comparison
 from services.limits import current as current_limits
-from services.presets import Preset
+from services.presets import Preset, Tolerance
 from services.results import (
     ABOVE_UPPER_BOUND,
     BELOW_LOWER_BOUND,
@@ -563,8 +563,8 @@ def _bounds(comparison: Comparison, r: DirectionResult) -> dict:
                             band=p.tolerance if r.name == "actual_to_reference" else None)
 
 
-def _pose_robust(r: DirectionResult, surfaces: dict[str, Surface], preset: Preset, alignment: dict,
-                 nominal: dict, options: dict) -> dict | None:
+def _pose_robust(r: DirectionResult, surfaces: dict[str, Surface], tolerance: Tolerance, signed: bool,
+                 alignment: dict, nominal: dict, options: dict) -> dict | None:
     """The verdict's ``pose_robust``: whether its outcome holds with the pose moved by ``POSE_SIGMA`` standard
     deviations along its weakest direction (``services.stats.pose_robustness``); None without an uncertainty."""
     spread = alignment.get("uncertainty")
@@ -576,9 +576,8 @@ def _pose_robust(r: DirectionResult, surfaces: dict[str, Surface], preset: Prese
     shift = pose_shift(spread["covariance"], radius, POSE_SIGMA)
     closed = reference.faces is not None and bool(reference.report.get("watertight")) and bool(
         reference.report.get("consistently_oriented"))
-    return pose_robustness(r.result.distance, r.status, r.samples.points, preset.tolerance,
-                           signed=preset.distance.signed, shift=shift, sigma=POSE_SIGMA,
-                           lipschitz=closed or not preset.distance.signed, nominal=nominal["outcome"], **options)
+    return pose_robustness(r.result.distance, r.status, r.samples.points, tolerance, signed=signed, shift=shift,
+                           sigma=POSE_SIGMA, lipschitz=closed or not signed, nominal=nominal["outcome"], **options)
 
 
 def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings: list[str],
@@ -620,8 +619,8 @@ def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings
         summary["verdict"] = verdict(r.result.distance, r.status, r.samples.points, preset.tolerance,
                                      signed=preset.distance.signed, **options)
         if alignment is not None and alignment.get("mode", "none") != "none":
-            summary["verdict"]["pose_robust"] = _pose_robust(r, surfaces, preset, alignment, summary["verdict"],
-                                                             options)
+            summary["verdict"]["pose_robust"] = _pose_robust(r, surfaces, preset.tolerance, preset.distance.signed,
+                                                             alignment, summary["verdict"], options)
     # "name": the file as its user knows it (the service names its local copies after the uploaded files)
     summary["inputs"] = {role: dict(s.report, name=Path(s.path).name) for role, s in surfaces.items()}
     summary["samples"] = {
