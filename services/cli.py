@@ -314,6 +314,11 @@ def format_summary(summary: dict, out_dir: Path) -> str:
         if v.get("outcome"):
             lines.append(f"  outcome: {v['outcome']}" + (f" ({v['basis']})" if v["basis"] else "")
                          + (f"; {v['decide']}" if v["decide"] else ""))
+        robust = v.get("pose_robust")
+        if robust:
+            lines.append(f"  at the pose's uncertainty ({robust['sigma']:g} sigma, points moved up to "
+                         f"{robust['max_shift']:.3g}): " + ("holds" if robust["holds"] else
+                                                           f"does not hold ({robust['outcome_at_shift']} at worst)"))
     for warning in summary["warnings"]:
         lines.append(f"warning: {warning}")
     timings = summary["timings"]

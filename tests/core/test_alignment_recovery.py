@@ -105,3 +105,4 @@ def test_cli_scan_to_cad_prints_the_pose_and_a_verdict(meshes_dir, tmp_path):
     pose_lines = [line for line in done.stdout.splitlines() if line.startswith("pose (best_fit")]
     assert len(pose_lines) == 1 and "converged" in pose_lines[0]
     assert "verdict: PASS" in done.stdout
+    assert "at the pose's uncertainty (2 sigma, points moved up to " in done.stdout and "): holds" in done.stdout
