@@ -17,10 +17,13 @@ A growing subsample: the iterations start on a few thousand points (fixed seed) 
 eightfold whenever the pose stops moving by more than what that subsample can resolve, up to all points:
 the last iterations are exact, on every point. What a subsample resolves is its statistical precision:
 a step of ``x`` (the fit's coordinates) is ``sqrt(x^T H x / sigma^2)`` standard deviations of the pose
-that subsample determines (``H = J^T J`` of its kept points, ``sigma^2`` their residual variance). With
-``precision`` the subsample grows once a step is within one standard deviation, and the fit on all points
-ends once a step is within ``precision`` of them (the pose is then known as well as its points' noise
-allows; a noise-free fit has no such floor and runs to ``tolerance``). Without it (the initial pose's
+that subsample determines (``H = J^T J`` of its kept points, ``sigma^2`` their residual variance). The
+steps still to come are estimated from the steps' contraction ``rho`` (the ratio of the last two on one
+subsample; Gauss-Newton on noisy data converges linearly) as ``rho / (1 - rho)`` times this one, or as
+this one on a subsample's first step. With ``precision`` the subsample grows once those are within
+``GROW_AT * precision`` standard deviations, and the fit on all points ends once they are within
+``precision`` (the pose is then known as well as its points' noise allows; a noise-free fit has no such
+floor and runs to ``tolerance``). Without it (the initial pose's
 short candidate fits) a subsample grows once no point moves more than ``rms / sqrt(m)``.
 
 Each level's points are sorted once in the engine's processing order (the pose changes little within a
