@@ -62,7 +62,7 @@ class Fit:
     transform : (4, 4) float, actual -> reference
     iterations : int
     converged : bool, the last step on all points moved no point by more than ``tolerance * diagonal``, or
-        (with ``precision``) was within ``precision`` standard deviations of the pose
+        (with ``precision``) the steps still to come were within ``precision`` standard deviations of the pose
     rms : float, root mean square of the kept points' distances at the last iteration (input units)
     inliers : float, kept fraction of the points
     hessian : (6, 6) float, ``J^T J`` of the kept points at the last iteration (coordinates of ``plane_rows``)
@@ -131,9 +131,10 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
     index : IndexCache or Pinned, where the reference's BVH is (or will be) kept
     normals : (F, 3) float, the faces' unit normals, if already known
     first, seed : size of the first subsample and the seed of the subsample's order
-    precision : float, optional; also converged when a step on all points is at most this many standard
-        deviations of the pose (``sqrt(x^T H x / sigma^2)``): further steps would move the pose by less than
-        its own uncertainty. None: only ``tolerance`` ends the fit (exact copies have no uncertainty anyway)
+    precision : float, optional; also converged when the steps still to come on all points are at most this
+        many standard deviations of the pose (``sqrt(x^T H x / sigma^2)``; see the module's docstring):
+        further steps would move the pose by less than its own uncertainty. None: only ``tolerance`` ends
+        the fit (exact copies have no uncertainty anyway)
     """
     unknown = set(locked) - set(AXES)
     if unknown:
