@@ -34,7 +34,7 @@ from services.distance.intersections import warm_up as warm_up_intersections
 from services.errors import MeshError
 from services.limits import Limits, check_comparison
 from services.limits import current as current_limits
-from services.presets import Preset
+from services.presets import Preset, Tolerance
 from services.results import (
     ABOVE_UPPER_BOUND,
     BELOW_LOWER_BOUND,
@@ -45,13 +45,23 @@ from services.results import (
     DirectionResult,
 )
 from services.stages import Progress, no_progress
-from services.stats import direction_statistics, region_statistics, relative, symmetric_statistics, verdict
+from services.stats import (
+    direction_statistics,
+    pose_robustness,
+    pose_shift,
+    region_statistics,
+    relative,
+    symmetric_statistics,
+    verdict,
+)
 from services.surface.cad import Tessellation, band_deflection
 from services.surface.load import DEFAULT_CACHE_BYTES, Surface, SurfaceCache, load_surface
 from services.surface.normals import vertex_normals
 from services.surface.repair import triangle_areas
 from services.surface.sampling import Samples, planned_count, sample_surface
 from services.surface.units import convert_units
+
+POSE_SIGMA = 2.0  # standard deviations the pose is moved by for the verdict's pose_robust
 
 
 @dataclass
@@ -271,10 +281,13 @@ def prepare(reference: str | Path, actual: str | Path, preset: Preset, progress:
     report("loading", 1.0)
     _check_normals_available(surfaces, preset, sources={s for s, _ in plan.values()}, targets=targets)
     clock = time.perf_counter()
+    if aligning:
+        report("alignment", 0.0)
     surfaces["actual"], alignment = align(surfaces["reference"], surfaces["actual"], preset.alignment,
                                           index=caches.indexes, seed=preset.sampling.seed)
     if aligning:
         timings["alignment"] = time.perf_counter() - clock
+        report("alignment", 1.0)
         index_in_background("actual")
     warnings = unit_warnings + _input_warnings(surfaces)
     clock = time.perf_counter()
@@ -396,7 +409,7 @@ def run_comparison(
     clock = time.perf_counter()
     report("statistics", 0.0)
     summary = _summarise(results, comparison.surfaces, comparison.samples, preset, comparison.scale,
-                         comparison.warnings, bounds)
+                         comparison.warnings, bounds, comparison.alignment)
     summary["alignment"] = comparison.alignment
     summary["units"] = comparison.units
     timings["statistics"] = time.perf_counter() - clock
@@ -433,13 +446,15 @@ def _warm_up(preset: Preset) -> float:
 
 
 def warm_up_kernels(*, signed: bool = True, pictures: bool = True) -> None:
-    """Compile (or load from numba's cache) the kernels a run calls: distances, sampling, certified
-    bounds, and with ``signed`` the self-intersection check of a signed run's target, with ``pictures``
+    """Compile (or load from numba's cache) the kernels a run calls: distances, sampling, the best fit's,
+    certified bounds, and with ``signed`` the self-intersection check of a signed run's target, with ``pictures``
     the preview's rasteriser. A worker calls it with every part before it forks its pool children."""
+    from services.alignment.kernels import warm_up as warm_up_alignment
     from services.certify import warm_up as warm_up_certify
     from services.surface.sampling import warm_up as warm_up_sampling
 
     warm_up()
+    warm_up_alignment()
     warm_up_sampling()
     warm_up_certify()
     if signed:
@@ -583,8 +598,25 @@ def _bounds(comparison: Comparison, r: DirectionResult) -> dict:
     return widened(found, deflection(comparison.surfaces))
 
 
+def _pose_robust(r: DirectionResult, surfaces: dict[str, Surface], tolerance: Tolerance, signed: bool,
+                 alignment: dict, nominal: dict, options: dict) -> dict | None:
+    """The verdict's ``pose_robust``: whether its outcome holds with the pose moved by ``POSE_SIGMA`` standard
+    deviations along its weakest direction (``services.stats.pose_robustness``); None without an uncertainty."""
+    spread = alignment.get("uncertainty")
+    if not spread or "covariance" not in spread:
+        return None
+    actual, reference = surfaces["actual"], surfaces["reference"]
+    # the actual's surface lies in the convex hull of its vertices: the farthest vertex is its farthest point
+    radius = float(np.sqrt(((actual.vertices - np.asarray(spread["centre"])) ** 2).sum(axis=1).max()))
+    shift = pose_shift(spread["covariance"], radius, POSE_SIGMA)
+    closed = reference.faces is not None and bool(reference.report.get("watertight")) and bool(
+        reference.report.get("consistently_oriented"))
+    return pose_robustness(r.result.distance, r.status, r.samples.points, tolerance, signed=signed, shift=shift,
+                           sigma=POSE_SIGMA, lipschitz=closed or not signed, nominal=nominal["outcome"], **options)
+
+
 def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings: list[str],
-               bounds: dict | None = None) -> dict:
+               bounds: dict | None = None, alignment: dict | None = None) -> dict:
     # |d| up to this is on the surface (services.boundaries): in the signed shares, the histogram, the verdict
     scale = {**scale, "on_surface": on_surface_tolerance(scale["diagonal"])}
     directions = {}
@@ -617,12 +649,14 @@ def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings
             summary["hausdorff_bounds"] = hausdorff_bounds(*(bounds[name] for name in DIRECTIONS))
     if preset.tolerance is not None:
         r = results["actual_to_reference"]
-        summary["verdict"] = verdict(
-            r.result.distance, r.status, r.samples.points, preset.tolerance, signed=preset.distance.signed,
-            on_surface=scale["on_surface"], bounds=None if bounds is None else bounds[r.name],
-            area_weighted=r.samples.face >= 0, confidence=preset.statistics.confidence,
-            deflection=deflection(surfaces),
-        )
+        options = dict(on_surface=scale["on_surface"], bounds=None if bounds is None else bounds[r.name],
+                       area_weighted=r.samples.face >= 0, confidence=preset.statistics.confidence,
+                       deflection=deflection(surfaces))
+        summary["verdict"] = verdict(r.result.distance, r.status, r.samples.points, preset.tolerance,
+                                     signed=preset.distance.signed, **options)
+        if alignment is not None and alignment.get("mode", "none") != "none":
+            summary["verdict"]["pose_robust"] = _pose_robust(r, surfaces, preset.tolerance, preset.distance.signed,
+                                                             alignment, summary["verdict"], options)
     summary["regions"] = _regions(results, surfaces, preset, scale, summary.get("verdict"))
     # "name": the file as its user knows it (the service names its local copies after the uploaded files)
     summary["inputs"] = {role: dict(s.report, name=Path(s.path).name) for role, s in surfaces.items()}

@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 
 from services.alignment.analysis import name_directions, uncertainty
-from services.alignment.fit import Pinned, best_fit, face_normals
+from services.alignment.fit import PRECISION, Pinned, best_fit, face_normals
 from services.alignment.initial import initial_pose, mesh_moments, point_moments
 from services.alignment.rigid import apply, describe, identity, rigidity_problem, rotate
 from services.alignment.rps import reference_point_fit
@@ -73,7 +73,8 @@ def align(reference: Surface, actual: Surface, settings, *, index: IndexCache | 
         rps_points = [p.model_dump() if hasattr(p, "model_dump") else dict(p) for p in settings.reference_points]
         solved = reference_point_fit(rps_points)
         spread = None if solved["sigma2"] is None else uncertainty(solved["hessian"], solved["sigma2"],
-                                                                   np.ones(6, bool), np.zeros((6, 0)), solved["scale"])
+                                                                   np.ones(6, bool), np.zeros((6, 0)), solved["scale"],
+                                                                   solved["centre"])
         return moved(actual, solved["transform"]), block(
             "reference_points", solved["transform"], iterations=solved["iterations"], converged=solved["converged"],
             rms=solved["rms"], inliers=1.0, uncertainty=spread)
@@ -93,11 +94,11 @@ def align(reference: Surface, actual: Surface, settings, *, index: IndexCache | 
                              diagonal=diagonal, centre=centre, trim=settings.trim, index=pinned)
     fit = best_fit(points, reference.vertices, reference.faces, start=start, centre=centre, diagonal=diagonal,
                    trim=settings.trim, locked=settings.locked, max_iterations=settings.max_iterations,
-                   tolerance=settings.tolerance, index=pinned, normals=normals, seed=seed)
+                   tolerance=settings.tolerance, index=pinned, normals=normals, seed=seed, precision=PRECISION)
     return moved(actual, fit.transform), block(
         "best_fit", fit.transform, iterations=fit.iterations, converged=fit.converged, rms=fit.rms,
         inliers=fit.inliers, unconstrained=name_directions(fit.weak),
-        uncertainty=uncertainty(fit.hessian, fit.sigma2, fit.free, fit.weak, fit.scale),
+        uncertainty=uncertainty(fit.hessian, fit.sigma2, fit.free, fit.weak, fit.scale, centre),
         centre=centre.tolist())
 
 
