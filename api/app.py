@@ -66,8 +66,8 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
     problems.install(app)
     app.add_middleware(BodyLimit, limit=settings.max_upload_bytes)
 
-    from . import batches, health, jobs, listing, presets
+    from . import batches, health, jobs, listing, presets, trends
 
-    for module in (health, presets, listing, jobs, batches):
+    for module in (health, presets, listing, jobs, batches, trends):
         app.include_router(module.router)
     return app

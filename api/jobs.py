@@ -20,6 +20,7 @@ from services.errors import AbstandInputError, LiveUnavailable, ObjectNotFound, 
 from services.jobs import callbacks, metrics, retention, webhooks
 from services.jobs.index import writes as index_writes
 from services.jobs.live import quietly
+from services.jobs.spec import subscribed
 from services.jobs.storage import content_type
 
 from .deps import ERRORS, JOB_ID, errors_of, get_runtime, live_errors, parse_json, storage_errors, tenant
@@ -272,7 +273,7 @@ def from_manifest(request: Request, manifest: dict, details: bool = True) -> Job
         manifest = dict(manifest, artifacts=[])
     status = jobs.status_from_manifest(manifest, runtime.store, runtime.settings.presign_expires, lambda name: str(
         request.url_for("get_artifact", job_id=job_id, name=name)))
-    if details and (manifest.get("spec") or {}).get("callback_url"):
+    if details and subscribed(manifest.get("spec") or {}, f"job.{manifest['state']}"):
         try:
             record = jobs.read_webhook(runtime.store, tenant, job_id)
         except StorageError:  # the job's status still answers while the store is down

@@ -65,6 +65,18 @@ def index_errors(fn: Callable[P, T], *args: P.args, **kwargs: P.kwargs) -> T:
                       + " ".join(str(exc).split())[:300]) from None
 
 
+def label_filter(request: Request) -> dict[str, str]:
+    """``{key: value}`` of the request's ``label.<key>=<value>`` parameters; a 422 for an empty key."""
+    labels = {}
+    for key, value in request.query_params.multi_items():
+        if key.startswith("label."):
+            if not key[len("label."):]:
+                raise Problem("invalid-request", "label.: name the label, e.g. label.part=4711",
+                              errors=[{"loc": key, "msg": "empty label name"}])
+            labels[key[len("label."):]] = value
+    return labels
+
+
 def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[str] = ()) -> list[Job]:
     """Listed jobs from index rows; a job not ended is shown as its status shows it (live progress), and
     left out when that state is no longer one of ``states``."""
@@ -99,13 +111,7 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
               cursor: str | None = Query(None, pattern=JOB_ID.pattern, description="next_cursor of the page before."),
               ) -> JSONResponse:
     # state, verdict, cursor and the times are checked by their declared types, as the schema says (422 if not)
-    labels = {}
-    for key, value in request.query_params.multi_items():
-        if key.startswith("label."):
-            if not key[len("label."):]:
-                raise Problem("invalid-request", "label.: name the label, e.g. label.part=4711",
-                              errors=[{"loc": key, "msg": "empty label name"}])
-            labels[key[len("label."):]] = value
+    labels = label_filter(request)
     index = index_errors(lambda: get_runtime(request).index)
     found, next_cursor = index_errors(
         index.list_jobs, tenant, labels=labels, states=state, verdict=VERDICTS.get(verdict),

@@ -15,5 +15,5 @@ def register(app: Celery) -> None:
              time_limit=limit)(deliver_webhook)
 
 
-def deliver_webhook(self: Task, tenant: str, job_id: str, attempt: int, queue: str) -> str:
-    return webhooks.deliver(self.app.abstand, tenant, job_id, attempt, queue)
+def deliver_webhook(self: Task, tenant: str, job_id: str, attempt: int, queue: str, event: str = webhooks.JOB) -> str:
+    return webhooks.deliver(self.app.abstand, tenant, job_id, attempt, queue, event)

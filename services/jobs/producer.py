@@ -90,7 +90,8 @@ class Producer:
         self.celery.send_task(HELP_JOB, args=[job], queue=queue)
 
     def send_webhook(self, args: list, countdown: float = 0.0) -> None:
-        """Publish webhook attempt ``args = [tenant, job_id, attempt, queue]``; keep it if the broker refuses."""
+        """Publish webhook attempt ``args = [tenant, job_id, attempt, queue]`` (and the event, for a
+        ``trend.alarm``); keep it if the broker refuses."""
         try:
             self._publish_webhook(args, countdown)
         except Exception as exc:  # noqa: BLE001 - kombu raises several types for an unreachable broker

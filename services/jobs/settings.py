@@ -79,6 +79,8 @@ class Settings(Limits):
         "submit and at every delivery); default: loopback, link-local, unspecified, multicast, metadata addresses.")
     callback_allowed_networks: str = Field("", description="Comma-separated CIDRs called even when denied above, "
                                                            "e.g. 127.0.0.1/32 for a receiver on the same host.")
+    trend_labels: str = Field("part", description="Comma-separated label keys whose series a newly ended job's "
+                                                  "point is checked on (trend.alarm webhooks).")
 
     @field_validator("callback_denied_networks", "callback_allowed_networks")
     @classmethod

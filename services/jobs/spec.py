@@ -9,7 +9,7 @@ import os
 import re
 import time
 from datetime import datetime, timezone
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -23,6 +23,9 @@ TERMINAL = ("succeeded", "failed", "cancelled")
 UPLOAD_PREFIX = "upload:"
 # The form of a callback URL, in the schema too (clients see it); the validator below is the whole check.
 CALLBACK_PATTERN = r"^[Hh][Tt][Tt][Pp][Ss]?://[^/?#\s]+([/?#]\S*)?$"
+JOB_EVENTS = ("job.succeeded", "job.failed", "job.cancelled")  # a job's end, sent to callback_url by default
+EVENTS = JOB_EVENTS + ("trend.alarm",)  # trend.alarm: sent only to a callback that opts in (callback_events)
+Event = Literal["job.succeeded", "job.failed", "job.cancelled", "trend.alarm"]
 
 
 class JobSpec(BaseModel):
@@ -43,6 +46,10 @@ class JobSpec(BaseModel):
                                      json_schema_extra={"pattern": CALLBACK_PATTERN},
                                      description="http(s) URL that gets the job's status, signed, once it ends "
                                                  "(see docs/service.md).")
+    callback_events: list[Event] = Field(list(JOB_EVENTS), max_length=len(EVENTS),
+                                         description="The events callback_url gets: the job's end (job.<state>, "
+                                                     "by default) and, when listed, trend.alarm (its point on a "
+                                                     "label's control chart violates a rule; see docs/service.md).")
 
     @field_validator("callback_url")
     @classmethod
@@ -107,6 +114,17 @@ def accepted_key(tenant: str, job_id: str) -> str:
 
 def webhook_key(tenant: str, job_id: str) -> str:
     return job_prefix(tenant, job_id) + "webhook.json"
+
+
+def alarm_key(tenant: str, job_id: str) -> str:
+    """The job's trend.alarm: what it found and its delivery attempts (like ``webhook.json``)."""
+    return job_prefix(tenant, job_id) + "alarm.json"
+
+
+def subscribed(spec: dict, event: str) -> bool:
+    """Whether a job's callback gets ``event`` (a job spec as stored: ``callback_events`` defaults to the
+    job's end, as for jobs accepted before it existed)."""
+    return bool(spec.get("callback_url")) and event in (spec.get("callback_events") or JOB_EVENTS)
 
 
 def artifact_key(tenant: str, job_id: str, name: str) -> str:

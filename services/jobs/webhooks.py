@@ -34,24 +34,61 @@ from typing import TYPE_CHECKING
 
 from services import jobs
 from services.errors import CallbackRefused, CallbackUnresolved, LiveUnavailable, StorageError
-from services.jobs import callbacks, metrics
+from services.jobs import callbacks, metrics, trends
 from services.jobs.index import writes as index_writes
 from services.jobs.settings import Settings
 from services.jobs.signature import sign_webhook
+from services.jobs.spec import alarm_key, subscribed
 
 if TYPE_CHECKING:
     from services.jobs.runtime import Runtime
 
 log = logging.getLogger("abstand.webhooks")
+ALARM = "trend.alarm"
+JOB = "job"  # the job's own end (job.<state>): the event of a webhook task that names none
 
 
 def job_ended(runtime: Runtime, manifest: dict, queue: str | None = None) -> None:
-    """Everything that follows a terminal state: count it, index it, and queue its webhook if it has one."""
+    """Everything that follows a terminal state: count it, index it, queue its webhook if its callback
+    gets the job's end, and its trend.alarm if its callback opted in and its point violates a rule."""
     metrics.job_ended(runtime.live, manifest)
     index_writes.ended(runtime, manifest)
-    if not (manifest.get("spec") or {}).get("callback_url"):
-        return
-    runtime.producer.send_webhook([manifest["tenant"], manifest["id"], 1, queue or runtime.settings.queue])
+    spec = manifest.get("spec") or {}
+    queue = queue or runtime.settings.queue
+    if subscribed(spec, f"job.{manifest['state']}"):
+        runtime.producer.send_webhook([manifest["tenant"], manifest["id"], 1, queue])
+    if subscribed(spec, ALARM) and manifest["state"] == "succeeded":
+        trend_alarm(runtime, manifest, queue)
+
+
+def trend_alarm(runtime: Runtime, manifest: dict, queue: str) -> bool:
+    """Judge the job's point on its labels' control charts (:func:`services.jobs.trends.alarms`, the keys
+    of ``ABSTAND_TREND_LABELS``); if it violates a rule, write ``alarm.json`` (what was found: the body
+    every attempt sends) and queue its first attempt. Returns whether it did. The index unreachable or
+    the store refusing: logged, no alarm (the job's own end is recorded already)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    tenant, job_id = manifest["tenant"], manifest["id"]
+    keys = [key.strip() for key in runtime.settings.trend_labels.split(",") if key.strip()]
+    try:
+        found = trends.alarms(runtime.index, tenant, job_id, manifest.get("labels") or {}, keys)
+    except SQLAlchemyError as exc:
+        log.warning("job %s: its trends not judged (the results index failed): %s", job_id,
+                    " ".join(str(exc).split())[:300])
+        return False
+    if not found:
+        return False
+    body = {"event": ALARM, "job_id": job_id, "created_at": manifest.get("created_at"),
+            "labels": manifest.get("labels") or {}, "alarms": found}
+    record = {"url": manifest["spec"]["callback_url"], "state": "pending", "attempts": [], "body": body}
+    try:
+        jobs.Retrying.from_settings(runtime.settings)(jobs.write_json, runtime.store, alarm_key(tenant, job_id),
+                                                      record)
+    except StorageError as exc:
+        log.warning("job %s: its trend alarm not recorded, so not sent: %s", job_id, exc)
+        return False
+    runtime.producer.send_webhook([tenant, job_id, 1, queue, ALARM])
+    return True
 
 
 def job_recovered(runtime: Runtime, manifest: dict, queue: str | None = None) -> bool:
@@ -62,7 +99,7 @@ def job_recovered(runtime: Runtime, manifest: dict, queue: str | None = None) ->
     Returns whether it queued one.
     """
     index_writes.ended(runtime, manifest)
-    if not (manifest.get("spec") or {}).get("callback_url"):
+    if not subscribed(manifest.get("spec") or {}, f"job.{manifest['state']}"):
         return False
     try:
         record = jobs.read_webhook(runtime.store, manifest["tenant"], manifest["id"])
@@ -102,8 +139,9 @@ def post(target: callbacks.Target, body: bytes, headers: dict, timeout: float, *
     raise AssertionError("a checked target has at least one address")
 
 
-def deliver(runtime: Runtime, tenant: str, job_id: str, attempt: int, queue: str) -> str:
-    """Attempt ``attempt`` of the job's webhook; queue the next one with a doubled delay if it fails."""
+def deliver(runtime: Runtime, tenant: str, job_id: str, attempt: int, queue: str, event: str = JOB) -> str:
+    """Attempt ``attempt`` of the job's webhook (``event``: :data:`JOB`, the job's end, or :data:`ALARM`);
+    queue the next one with a doubled delay if it fails."""
     import httpx
 
     settings, store = runtime.settings, runtime.store
@@ -112,18 +150,29 @@ def deliver(runtime: Runtime, tenant: str, job_id: str, attempt: int, queue: str
     url = ((manifest or {}).get("spec") or {}).get("callback_url")
     if not url:
         return "no callback"
-    record = retry(jobs.read_webhook, store, tenant, job_id) or {"url": url, "state": "pending", "attempts": []}
+    alarm = event == ALARM
+    key = alarm_key(tenant, job_id) if alarm else jobs.webhook_key(tenant, job_id)
+    record = retry(_read_record, store, key) if alarm else retry(jobs.read_webhook, store, tenant, job_id)
+    if record is None:
+        if alarm:
+            return "no alarm"
+        record = {"url": url, "state": "pending", "attempts": []}
     if record["state"] in ("delivered", "failed") or any(a["attempt"] >= attempt for a in record["attempts"]):
         return "already attempted"  # a redelivered message: never call the receiver twice for one attempt
-    if not _claim(runtime, job_id, attempt):  # another copy of this attempt is running: look again later
-        runtime.producer.send_webhook([tenant, job_id, attempt, queue], countdown=hold(settings))
+    delivery = f"{job_id}.alarm.{attempt}" if alarm else f"{job_id}.{attempt}"
+    again = [tenant, job_id, attempt, queue] + ([ALARM] if alarm else [])
+    if not _claim(runtime, delivery):  # another copy of this attempt is running: look again later
+        runtime.producer.send_webhook(again, countdown=hold(settings))
         return "deferred"
-    status = jobs.status_from_manifest(manifest, store, settings.presign_expires,
-                                       lambda name: f"/v1/jobs/{job_id}/artifacts/{name}")
-    body = json.dumps(status, separators=(",", ":"), allow_nan=False).encode()
+    if alarm:
+        document = record["body"]
+    else:
+        document = jobs.status_from_manifest(manifest, store, settings.presign_expires,
+                                             lambda name: f"/v1/jobs/{job_id}/artifacts/{name}")
+    body = json.dumps(document, separators=(",", ":"), allow_nan=False).encode()
     timestamp = int(time.time())
     headers = {"Content-Type": "application/json", "User-Agent": "abstand-webhook/1",
-               "Abstand-Event": f"job.{manifest['state']}", "Abstand-Delivery": f"{job_id}.{attempt}"}
+               "Abstand-Event": ALARM if alarm else f"job.{manifest['state']}", "Abstand-Delivery": delivery}
     if settings.webhook_secret:
         headers["Abstand-Signature"] = sign_webhook(settings.webhook_secret, body, timestamp,
                                                     headers["Abstand-Delivery"], headers["Abstand-Event"])
@@ -153,17 +202,28 @@ def deliver(runtime: Runtime, tenant: str, job_id: str, attempt: int, queue: str
         outcome, record["state"] = "retried", "retrying"
         delay = settings.webhook_backoff * 2 ** (attempt - 1)
         record["next_attempt_in"] = delay
-    retry(jobs.write_json, store, jobs.webhook_key(tenant, job_id), record)
-    index_writes.webhook(runtime, tenant, job_id, record)
+    retry(jobs.write_json, store, key, record)
+    if not alarm:  # the index keeps the outcome of the job's own webhook
+        index_writes.webhook(runtime, tenant, job_id, record)
     metrics.count(runtime.live, "abstand_webhook_deliveries_total", outcome=outcome)
     if outcome == "retried":
-        runtime.producer.send_webhook([tenant, job_id, attempt + 1, queue], countdown=delay)
+        again[2] = attempt + 1
+        runtime.producer.send_webhook(again, countdown=delay)
     return outcome
 
 
-def _claim(runtime: Runtime, job_id: str, attempt: int) -> bool:
-    """Take attempt ``attempt`` for this task for as long as an attempt can last; True without Redis."""
+def _read_record(store, key: str) -> dict | None:
+    from services.errors import ObjectNotFound
+
     try:
-        return runtime.live.claim_recovery(f"webhook:{job_id}.{attempt}", hold(runtime.settings))
+        return json.loads(store.get_bytes(key))
+    except ObjectNotFound:
+        return None
+
+
+def _claim(runtime: Runtime, delivery: str) -> bool:
+    """Take the attempt ``delivery`` for this task for as long as an attempt can last; True without Redis."""
+    try:
+        return runtime.live.claim_recovery(f"webhook:{delivery}", hold(runtime.settings))
     except LiveUnavailable:
         return True

@@ -95,9 +95,16 @@ def test_filters_and_pages_agree_with_a_plain_filter_and_tenants_stay_apart(url)
         for state in spec.STATES:
             assert counts.get((tenant, state), 0) == sum(1 for row in made if row["state"] == state)
     series = index.trend("tenant-a", "max_deviation", labels={"part": "P-1"})
-    expected = [(r["id"], r["created_ms"], r["max_deviation"], r["passed"]) for r in sorted(a, key=lambda r: r["id"])
-                if r["labels"]["part"] == "P-1" and r["state"] == "succeeded"]
+    expected = [(r["id"], r["created_ms"], r["max_deviation"], None, None, None)
+                for r in sorted(a, key=lambda r: r["id"]) if r["labels"]["part"] == "P-1" and r["state"] == "succeeded"]
     assert series == expected
+    # the last points of the series (a window ending at a job), oldest first, and tenants apart
+    assert index.trend("tenant-a", "max_deviation", labels={"part": "P-1"}, limit=5) == expected[-5:]
+    assert index.trend("tenant-a", "max_deviation", labels={"part": "P-1"}, until_id=expected[-3][0],
+                       limit=4) == expected[-6:-2]
+    assert index.trend("tenant-b", "max_deviation", labels={"part": "P-1"}) == [
+        (r["id"], r["created_ms"], r["max_deviation"], None, None, None) for r in sorted(b, key=lambda r: r["id"])
+        if r["labels"]["part"] == "P-1" and r["state"] == "succeeded"]
 
 
 def test_an_ended_row_is_never_moved_back_and_labels_only_grow(url):
@@ -134,7 +141,7 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
                 connection.execute(text("INSERT INTO job_labels VALUES (:t, :k, :v, :i)"),
                                    {"t": "t", "k": key, "v": value, "i": row["id"]})
     database.upgrade(engine)
-    assert database.current_revision(engine) == database.head_revision() == "0002"
+    assert database.current_revision(engine) == database.head_revision() == "0003"
     assert set(inspect(engine).get_table_names()) >= {"jobs", "job_labels", "batches", "webhooks", "index_state"}
     with engine.connect() as connection:  # the migrations make exactly the tables the code expects
         assert compare_metadata(MigrationContext.configure(connection), metadata) == []

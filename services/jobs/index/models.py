@@ -33,6 +33,12 @@ jobs = Table(
     Column("max_deviation", Float),
     Column("mean", Float),
     Column("rms", Float),
+    # trends (revision 0003): the other figures a trend shows, and the tolerance band of the verdict
+    Column("p90", Float),
+    Column("share_in_tolerance", Float),
+    Column("tolerance_lower", Float),
+    Column("tolerance_upper", Float),
+    Column("min_share", Float),
     # retention (revision 0002): the bytes of the job's artifacts by kind, and the kinds purged (bits of
     # services.jobs.retention.KINDS)
     Column("purged", Integer, nullable=False, server_default="0"),

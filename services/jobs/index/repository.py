@@ -16,7 +16,7 @@ from sqlalchemy.engine import Connection, Engine
 
 from services.jobs.index import database
 from services.jobs.index.models import batches, index_state, job_labels, jobs, webhooks
-from services.jobs.index.rows import FIGURES, to_ms
+from services.jobs.index.rows import BAND, FIGURES, to_ms
 from services.jobs.spec import STATES, TERMINAL, id_floor
 
 JOB_COLUMNS = [c.name for c in jobs.columns]
@@ -167,16 +167,23 @@ class Index:
         return rows, rows[-1]["id"] if more else None
 
     def trend(self, tenant: str, figure: str, *, labels: dict[str, str] | None = None,
-              created_after: str | None = None, created_before: str | None = None,
-              limit: int = 10_000) -> list[tuple[str, int | None, float | None, bool | None]]:
-        """``(job id, created ms, figure, passed)`` of the tenant's ended jobs matching ``labels``, oldest
-        first: the series of one part number over the archive. ``figure`` is one of :data:`FIGURES`."""
+              created_after: str | None = None, created_before: str | None = None, until_id: str | None = None,
+              limit: int = 10_000) -> list[tuple]:
+        """The series of one part number over the archive: ``(job id, created ms, figure, tolerance_lower,
+        tolerance_upper, min_share)`` of the tenant's succeeded jobs matching ``labels`` that have the
+        figure, the last ``limit`` of them (up to ``until_id`` inclusive, if given), oldest first.
+        ``figure`` is one of :data:`FIGURES`."""
         if figure not in FIGURES:
             raise ValueError(f"figure: one of {', '.join(FIGURES)}, not {figure!r}")
+        columns = [jobs.c.id, jobs.c.created_ms, jobs.c[figure], *(jobs.c[name] for name in BAND)]
         query = self._filtered(tenant, labels or {}, ("succeeded",), None, created_after, created_before, None,
-                               columns=[jobs.c.id, jobs.c.created_ms, jobs.c[figure], jobs.c.passed])
+                               columns=columns, descending=True).where(jobs.c[figure].is_not(None))
+        if until_id is not None:
+            query = query.where(jobs.c.id <= until_id)
         with self.engine.connect() as connection:
-            return [tuple(row) for row in connection.execute(query.limit(limit))]
+            found = connection.execute(query.limit(limit)).all()
+        found.reverse()
+        return [tuple(row) for row in found]
 
     def counts(self) -> dict[tuple[str, str], int]:
         """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge)."""
@@ -190,7 +197,8 @@ class Index:
         with self.engine.connect() as connection:
             return {(tenant, state): n for tenant, state, n in connection.execute(query)}
 
-    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor, columns=None):
+    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor, columns=None,
+                  descending=False):
         unknown = set(states) - set(STATES)
         if unknown:
             raise ValueError(f"state: unknown state {sorted(unknown)[0]!r}")
@@ -220,7 +228,7 @@ class Index:
             query = query.where(jobs.c.state.in_(list(states)))
         if verdict is not None:
             query = query.where(jobs.c.passed.is_(verdict))
-        return query.order_by(order)
+        return query.order_by(order.desc() if descending else order)
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
         """``(tenant, id)`` of up to ``limit`` ended jobs, oldest end first, with a kind whose lifetime

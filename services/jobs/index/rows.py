@@ -13,7 +13,9 @@ from services.jobs.kinds import BIT, KINDS, artifact_kind
 
 EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
 MS = timedelta(milliseconds=1)
-FIGURES = ("max_deviation", "mean", "rms")  # the summary figures a row keeps (and a trend may show)
+# the summary figures a row keeps (and a trend may show), and the verdict's band
+FIGURES = ("max_deviation", "mean", "rms", "p90", "share_in_tolerance")
+BAND = ("tolerance_lower", "tolerance_upper", "min_share")
 
 
 def to_ms(iso: str | datetime | None) -> int | None:
@@ -32,11 +34,16 @@ def to_iso(ms: int | None) -> str | None:
 
 
 def figures(summary: dict | None) -> dict[str, float | None]:
-    """max_deviation (the largest absolute distance), mean and rms of the actual -> reference direction
-    (else of the first direction measured); None where the summary has none."""
+    """max_deviation (the largest absolute distance), mean, rms and p90 (of |d|) of the actual ->
+    reference direction (else of the first direction measured), and the verdict's share in tolerance and
+    band; None where the summary has none."""
     directions = (summary or {}).get("directions") or {}
     stats = directions.get("actual_to_reference") or next(iter(directions.values()), None) or {}
-    return {"max_deviation": max_deviation(summary), "mean": stats.get("mean"), "rms": stats.get("rms")}
+    verdict = (summary or {}).get("verdict") or {}
+    return {"max_deviation": max_deviation(summary), "mean": stats.get("mean"), "rms": stats.get("rms"),
+            "p90": stats.get("p90"), "share_in_tolerance": verdict.get("share_in_tolerance"),
+            "tolerance_lower": verdict.get("lower"), "tolerance_upper": verdict.get("upper"),
+            "min_share": verdict.get("min_share")}
 
 
 def from_accepted(job: dict) -> dict:
@@ -44,7 +51,7 @@ def from_accepted(job: dict) -> dict:
     return {"tenant": job["tenant"], "id": job["id"], "state": "queued", "created_ms": to_ms(job.get("created_at")),
             "started_ms": None, "finished_ms": None, "attempts": None,
             "labels": dict((job.get("spec") or {}).get("labels") or {}), "passed": None, "verdict": None,
-            "error": None, "max_deviation": None, "mean": None, "rms": None, "purged": 0,
+            "error": None, "purged": 0, **dict.fromkeys(FIGURES + BAND),
             **{f"{kind}_bytes": None for kind in KINDS}}
 
 
