@@ -94,9 +94,19 @@ def test_filters_and_pages_agree_with_a_plain_filter_and_tenants_stay_apart(url)
     for tenant, made in (("tenant-a", a), ("tenant-b", b)):
         for state in spec.STATES:
             assert counts.get((tenant, state), 0) == sum(1 for row in made if row["state"] == state)
+    assert_totals(index)
+    moved = [dict(row, state="succeeded", samples_bytes=1000 + i) for i, row in enumerate(a[:60])
+             if row["state"] not in spec.TERMINAL]  # upserts that move rows between states
+    index.put_many(moved)
+    for row in b[:25]:
+        index.delete("tenant-b", row["id"])
+    assert_totals(index)
+    a = [next((m for m in moved if m["id"] == row["id"]), row) for row in a]
+    b = b[25:]
     series = index.trend("tenant-a", "max_deviation", labels={"part": "P-1"})
     expected = [(r["id"], r["created_ms"], r["max_deviation"], None, None, None)
-                for r in sorted(a, key=lambda r: r["id"]) if r["labels"]["part"] == "P-1" and r["state"] == "succeeded"]
+                for r in sorted(a, key=lambda r: r["id"]) if r["labels"]["part"] == "P-1" and r["state"] == "succeeded"
+                and r["max_deviation"] is not None]
     assert series == expected
     # the last points of the series (a window ending at a job), oldest first, and tenants apart
     assert index.trend("tenant-a", "max_deviation", labels={"part": "P-1"}, limit=5) == expected[-5:]
@@ -104,7 +114,24 @@ def test_filters_and_pages_agree_with_a_plain_filter_and_tenants_stay_apart(url)
                        limit=4) == expected[-6:-2]
     assert index.trend("tenant-b", "max_deviation", labels={"part": "P-1"}) == [
         (r["id"], r["created_ms"], r["max_deviation"], None, None, None) for r in sorted(b, key=lambda r: r["id"])
-        if r["labels"]["part"] == "P-1" and r["state"] == "succeeded"]
+        if r["labels"]["part"] == "P-1" and r["state"] == "succeeded" and r["max_deviation"] is not None]
+
+
+def assert_totals(index) -> None:
+    """The totals the triggers keep equal a group-by over the rows."""
+    from sqlalchemy import func, select
+
+    from services.jobs.index.models import jobs
+    from services.jobs.kinds import KINDS
+
+    with index.engine.connect() as connection:
+        counted = {(t, s): n for t, s, n in connection.execute(
+            select(jobs.c.tenant, jobs.c.state, func.count()).group_by(jobs.c.tenant, jobs.c.state))}
+        summed = {(row[0], kind): int(row[i + 1] or 0) for row in connection.execute(
+            select(jobs.c.tenant, *(func.sum(jobs.c[f"{k}_bytes"]) for k in KINDS)).group_by(jobs.c.tenant))
+            for i, kind in enumerate(KINDS)}
+    assert index.counts() == counted
+    assert index.stored_bytes() == summed
 
 
 def test_an_ended_row_is_never_moved_back_and_labels_only_grow(url):
@@ -141,7 +168,7 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
                 connection.execute(text("INSERT INTO job_labels VALUES (:t, :k, :v, :i)"),
                                    {"t": "t", "k": key, "v": value, "i": row["id"]})
     database.upgrade(engine)
-    assert database.current_revision(engine) == database.head_revision() == "0003"
+    assert database.current_revision(engine) == database.head_revision() == "0004"
     assert set(inspect(engine).get_table_names()) >= {"jobs", "job_labels", "batches", "webhooks", "index_state"}
     with engine.connect() as connection:  # the migrations make exactly the tables the code expects
         assert compare_metadata(MigrationContext.configure(connection), metadata) == []
@@ -150,6 +177,8 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
     assert all(row["purged"] == 0 and row["samples_bytes"] is None for row in index.list_jobs("t", limit=50)[0])
     part = made[0]["labels"]["part"]
     assert all_pages(index, "t", 5, labels={"part": part}) == oracle(made, "t", {"part": part})
+    assert index.counts() == {("t", state): sum(1 for r in made if r["state"] == state)
+                              for state in {r["state"] for r in made}}  # the totals filled from the rows
     database.upgrade(engine)  # again: nothing lost, nothing doubled
     with engine.connect() as connection:
         assert connection.execute(text("SELECT count(*) FROM job_labels")).scalar() == 100

@@ -21,6 +21,8 @@ from sqlalchemy.engine import Engine
 log = logging.getLogger("abstand.index")
 MIGRATIONS = Path(__file__).with_name("migrations")
 INDEX_FILE = "_index.sqlite3"  # in the store's root: '_' folders and files are the service's own
+MMAP_BYTES = 1 << 30  # SQLite maps up to this much of the index file (address space, not memory)
+CACHE_KIB = 16 * 1024  # SQLite's own page cache per connection
 ADVISORY_LOCK = 0x61627374616E64  # 'abstand': one number every process of a deployment agrees on
 
 
@@ -50,6 +52,10 @@ def connect(url: str) -> Engine:
             cursor = connection.cursor()
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")
+            # Reads through the OS's page cache, mapped, and a larger page cache of SQLite's own: a trend
+            # or a page looks up thousands of rows at random in the jobs table (bench/README.md)
+            cursor.execute(f"PRAGMA mmap_size={MMAP_BYTES}")
+            cursor.execute(f"PRAGMA cache_size=-{CACHE_KIB}")
             cursor.close()
 
         return engine

@@ -80,6 +80,17 @@ webhooks = Table(
     sqlite_with_rowid=False,
 )
 
+totals = Table(  # jobs and stored bytes by tenant and state, kept by triggers on jobs (revision 0004)
+    "totals", metadata,
+    Column("tenant", String(64), primary_key=True),
+    Column("state", String(16), primary_key=True),
+    Column("jobs", BigInteger, nullable=False),
+    Column("samples_bytes", BigInteger, nullable=False),
+    Column("exports_bytes", BigInteger, nullable=False),
+    Column("records_bytes", BigInteger, nullable=False),
+    sqlite_with_rowid=False,
+)
+
 index_state = Table(  # the watchdog's place in its round through the store, by tenant
     "index_state", metadata,
     Column("name", String(200), primary_key=True),

@@ -9,13 +9,14 @@ is accepted (they are its spec's), so they are only ever added.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
+from functools import cached_property
 from typing import Any
 
 from sqlalchemy import ColumnClause, and_, delete, exists, func, literal_column, or_, select, update
 from sqlalchemy.engine import Connection, Engine
 
 from services.jobs.index import database
-from services.jobs.index.models import batches, index_state, job_labels, jobs, webhooks
+from services.jobs.index.models import batches, index_state, job_labels, jobs, totals, webhooks
 from services.jobs.index.rows import BAND, FIGURES, to_ms
 from services.jobs.spec import STATES, TERMINAL, id_floor
 
@@ -51,6 +52,21 @@ class Index:
         self.engine = engine
         self.insert = _insert(engine.dialect.name)
 
+    @cached_property
+    def _upserts(self):
+        """The statements of :meth:`put_many`, made once: building them took as long as the write itself.
+
+        One statement, many parameter sets: SQLAlchemy batches them into multi-row INSERTs itself
+        ("insertmanyvalues"), and compiles the statement once (its cache).
+        """
+        statement = self.insert(jobs)
+        changed = {name: statement.excluded[name] for name in JOB_COLUMNS if name not in ("tenant", "id")}
+        # never back from an end: a terminal row is replaced by a terminal row only
+        statement = statement.on_conflict_do_update(
+            index_elements=["tenant", "id"], set_=changed,
+            where=jobs.c.state.not_in(ENDED) | statement.excluded.state.in_(ENDED))
+        return statement, self.insert(job_labels).on_conflict_do_nothing()
+
     # writes ------------------------------------------------------------------------------------------
     def put(self, row: dict) -> None:
         """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields)."""
@@ -61,15 +77,7 @@ class Index:
         if connection is None:
             with self.engine.begin() as connection:
                 return self.put_many(rows, connection)
-        # One statement, many parameter sets: SQLAlchemy batches them into multi-row INSERTs itself
-        # ("insertmanyvalues"), and the statement is compiled once, not once per chunk of values.
-        statement = self.insert(jobs)
-        changed = {name: statement.excluded[name] for name in JOB_COLUMNS if name not in ("tenant", "id")}
-        # never back from an end: a terminal row is replaced by a terminal row only
-        statement = statement.on_conflict_do_update(
-            index_elements=["tenant", "id"], set_=changed,
-            where=jobs.c.state.not_in(ENDED) | statement.excluded.state.in_(ENDED))
-        labelled = self.insert(job_labels).on_conflict_do_nothing()
+        statement, labelled = self._upserts
         for start in range(0, len(rows), CHUNK):
             chunk = rows[start:start + CHUNK]
             connection.execute(statement, [{name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
@@ -114,7 +122,7 @@ class Index:
 
     def clear(self, connection: Connection) -> None:
         """Delete every row of every table (``abstand index rebuild`` fills them again in the same transaction)."""
-        for table in (job_labels, jobs, batches, webhooks, index_state):
+        for table in (totals, job_labels, jobs, batches, webhooks, index_state):
             connection.execute(delete(table))
 
     def set_mark(self, name: str, value: str) -> None:
@@ -186,10 +194,11 @@ class Index:
         return [tuple(row) for row in found]
 
     def counts(self) -> dict[tuple[str, str], int]:
-        """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge)."""
-        query = select(jobs.c.tenant, jobs.c.state, func.count()).group_by(jobs.c.tenant, jobs.c.state)
+        """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
+        triggers keep (revision 0004): a few rows, however many jobs."""
+        query = select(totals.c.tenant, totals.c.state, totals.c.jobs).where(totals.c.jobs > 0)
         with self.engine.connect() as connection:
-            return {(tenant, state): n for tenant, state, n in connection.execute(query)}
+            return {(tenant, state): int(n) for tenant, state, n in connection.execute(query)}
 
     def webhook_counts(self) -> dict[tuple[str, str], int]:
         query = select(webhooks.c.tenant, webhooks.c.state, func.count()).group_by(webhooks.c.tenant,
@@ -250,11 +259,12 @@ class Index:
             return [(tenant, job_id) for tenant, job_id in connection.execute(query)]
 
     def stored_bytes(self) -> dict[tuple[str, str], int]:
-        """``{(tenant, kind): bytes}`` of the artifacts in the store, by the index (the metrics' gauge)."""
+        """``{(tenant, kind): bytes}`` of the artifacts in the store, by the index (the metrics' gauge),
+        from the totals the triggers keep."""
         from services.jobs.kinds import KINDS
 
-        query = select(jobs.c.tenant, *(func.coalesce(func.sum(jobs.c[f"{kind}_bytes"]), 0) for kind in KINDS)
-                       ).group_by(jobs.c.tenant)
+        query = select(totals.c.tenant, *(func.sum(totals.c[f"{kind}_bytes"]) for kind in KINDS)
+                       ).group_by(totals.c.tenant).having(func.sum(totals.c.jobs) > 0)
         with self.engine.connect() as connection:
             return {(row[0], kind): int(row[i + 1]) for row in connection.execute(query)
                     for i, kind in enumerate(KINDS)}
