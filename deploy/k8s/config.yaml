@@ -41,5 +41,6 @@ stringData:
   ABSTAND_S3_SECRET_ACCESS_KEY: change-me-to-a-long-secret
   ABSTAND_API_KEYS: change-me-key-for-line-1:line-1,change-me-key-for-mes:mes
   ABSTAND_WEBHOOK_SECRET: change-me-to-a-long-webhook-secret
-  # The results index: a PostgreSQL database the API and every worker share (a managed one, or your own).
-  ABSTAND_DATABASE_URL: postgresql+psycopg://abstand:change-me@postgres.example.internal:5432/abstand
+  # The results index: a PostgreSQL database the API and every worker share: the StatefulSet of
+  # postgres.yaml (its Service and its Secret's user, password and database), or a managed one.
+  ABSTAND_DATABASE_URL: postgresql+psycopg://abstand:change-me@postgres:5432/abstand

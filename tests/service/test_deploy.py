@@ -52,7 +52,8 @@ def commands() -> list[list[str]]:
 def test_the_deploy_files_parse_and_hold_the_kubernetes_set():
     assert {path.name for path in FILES} >= {"Dockerfile", "compose.yaml", "api.yaml", "worker.yaml", "keda.yaml"}
     kinds = sorted(doc["kind"] for doc in k8s_documents())
-    assert kinds == ["ConfigMap", "Deployment", "Deployment", "ScaledObject", "Secret", "Service"]
+    assert kinds == ["ConfigMap", "Deployment", "Deployment", "ScaledObject", "Secret", "Secret", "Service", "Service",
+                     "StatefulSet"]
 
 
 def test_every_abstand_command_in_deploy_exists_in_the_cli():
@@ -71,8 +72,13 @@ def test_every_abstand_variable_in_deploy_is_a_setting(path):
     assert not unknown, f"{path.name} uses {unknown}, which services/settings.Settings does not read"
 
 
+def named(kind: str, name: str) -> dict:
+    (found,) = [doc for doc in by_kind(kind) if doc["metadata"]["name"] == name]
+    return found
+
+
 def test_the_kubernetes_configuration_is_valid_settings(monkeypatch):
-    (config,), (secret,) = by_kind("ConfigMap"), by_kind("Secret")
+    (config,), secret = by_kind("ConfigMap"), named("Secret", "abstand-secrets")
     for deployment in by_kind("Deployment"):
         refs = [ref for container in containers(deployment) for ref in container["envFrom"]]
         assert {"configMapRef": {"name": config["metadata"]["name"]}} in refs
@@ -81,6 +87,24 @@ def test_the_kubernetes_configuration_is_valid_settings(monkeypatch):
         monkeypatch.setenv(name, value)
     settings = Settings()  # raises for a bad value or a broken rule (e.g. visibility timeout <= hard limit)
     assert settings.tenants_by_key() and settings.webhook_secret
+
+
+def test_the_index_url_reaches_the_postgres_statefulset_with_its_own_credentials():
+    database = urlparse(named("Secret", "abstand-secrets")["stringData"]["ABSTAND_DATABASE_URL"])
+    service, server = named("Service", "postgres"), named("StatefulSet", "postgres")
+    credentials = named("Secret", "abstand-postgres")["stringData"]
+    (container,) = server["spec"]["template"]["spec"]["containers"]
+    assert database.scheme == "postgresql+psycopg" and database.hostname == service["metadata"]["name"]
+    assert database.port == service["spec"]["ports"][0]["port"]
+    assert service["spec"]["selector"].items() <= server["spec"]["template"]["metadata"]["labels"].items()
+    assert any(p["name"] == service["spec"]["ports"][0]["targetPort"] and p["containerPort"] == 5432
+               for p in container["ports"])
+    assert {"secretRef": {"name": "abstand-postgres"}} in container["envFrom"]
+    assert (database.username, database.password, database.path.lstrip("/")) == (
+        credentials["POSTGRES_USER"], credentials["POSTGRES_PASSWORD"], credentials["POSTGRES_DB"])
+    mounts = {m["name"]: m["mountPath"] for m in container["volumeMounts"]}
+    assert mounts["data"] == "/var/lib/postgresql/data"  # the claim template's volume holds the data
+    assert [t["metadata"]["name"] for t in server["spec"]["volumeClaimTemplates"]] == ["data"]
 
 
 def test_keda_scales_the_worker_deployment_on_the_queue_the_api_submits_to():
@@ -100,7 +124,7 @@ def test_the_api_service_and_probes_reach_routes_that_exist():
     from api.app import create_app
 
     paths = set(create_app(Settings(broker_url="memory://", redis_url="memory://")).openapi()["paths"])
-    (service,) = by_kind("Service")
+    service = named("Service", "abstand-api")
     (api,) = [d for d in by_kind("Deployment") if containers(d)[0]["command"][:2] == ["abstand", "api"]]
     assert service["spec"]["selector"].items() <= api["spec"]["template"]["metadata"]["labels"].items()
     container = containers(api)[0]
