@@ -176,3 +176,19 @@ def test_the_openapi_document_types_the_trend():
                                       "count"}
     point = document["components"]["schemas"]["TrendPoint"]["properties"]
     assert point["violations"]["items"]["enum"] == list(trends.RULES)
+
+
+def test_a_row_from_a_manifest_holds_every_trend_figure_and_its_band():
+    """What the worker writes at a job's end and `abstand index rebuild` writes from the manifest alike."""
+    from services.jobs import manifests
+
+    job = {"tenant": "t", "id": spec.new_job_id(), "created_at": spec.now(), "spec": {"labels": {"part": "P-1"}}}
+    summary = {"directions": {"actual_to_reference": {"max": 0.3, "mean": 0.1, "rms": 0.15, "p90": 0.25}},
+               "verdict": {"pass": True, "share_in_tolerance": 0.97, "lower": -0.2, "upper": 0.4, "min_share": 0.95}}
+    row = rows.from_manifest(manifests.build_manifest(job, "succeeded", started_at=spec.now(), summary=summary))
+    assert {name: row[name] for name in trends.METRICS.values()} == {
+        "p90": 0.25, "max_deviation": 0.3, "mean": 0.1, "rms": 0.15, "share_in_tolerance": 0.97}
+    assert (row["tolerance_lower"], row["tolerance_upper"], row["min_share"]) == (-0.2, 0.4, 0.95)
+    bare = rows.from_manifest(manifests.build_manifest(job, "succeeded", started_at=spec.now(), summary={
+        "directions": {"actual_to_reference": {"max": 0.3, "mean": 0.1, "rms": 0.15, "p90": 0.25}}}))
+    assert bare["share_in_tolerance"] is None and bare["tolerance_lower"] is None and bare["p90"] == 0.25
