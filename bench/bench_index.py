@@ -5,7 +5,7 @@ and on PostgreSQL.
 One tenant, ``--rows`` ended jobs (default 1,000,000: 50 days of a line making 20,000 a day, ids and
 ``created_at`` spread evenly over them), each with two labels (``part`` among ``rows / 10,000`` part
 numbers, so every part has 10,000 jobs, and ``station`` among 8), a tolerance verdict (9 in 10 pass)
-and the three summary figures; 1 in 50 failed with an error instead. Measured, each from a cold Python
+and the five summary figures of a trend with the verdict's band; 1 in 50 failed with an error instead. Measured, each from a cold Python
 call to rows in hand:
 
 - **first page**: ``list_jobs(label part=X, limit=50)`` for 200 random part numbers: p50 and p99;
@@ -14,7 +14,9 @@ call to rows in hand:
   beside ``GET /healthz`` through the same client (p50), the harness's own cost;
 - **paging 10,000 matches**: every page of one part number with ``limit=200`` (the route's largest),
   cursor after cursor: total seconds;
-- **trend**: ``trend(max_deviation, label part=X)``, 10,000 points: p50 of 20;
+  and the CPU time per request of this process (client and app: the part the machine's load does not add);
+- **trend**: ``trend(max_deviation, label part=X)``, 10,000 points: p50 of 20; and through the route,
+  ``GET /v1/trends?label.part=X&metric=max&limit=10000`` (the chart, its rules and Cpk as JSON): p50 of 10;
 - **a submit's write**: the row of one accepted job (``put``, its own transaction), 200 times: p50, p99;
 - **a /metrics scrape's counts**: jobs by tenant and state, webhooks, bytes by kind: p50 of 5;
 - **bytes per job**: the database's size on disk (SQLite: the file after a checkpoint; PostgreSQL: the
@@ -73,7 +75,10 @@ def synthetic_rows(n: int, seed: int = 7):
                    "worst_deviation": deviation, "worst_location": [rng.random(), rng.random(), rng.random()],
                    "lower": -0.1, "upper": 0.1, "min_share": 0.95},
                "max_deviation": None if failed else deviation, "mean": None if failed else deviation / 4,
-               "rms": None if failed else deviation / 3, "purged": 0,
+               "rms": None if failed else deviation / 3, "p90": None if failed else deviation / 2,
+               "share_in_tolerance": None if failed else round(rng.uniform(0.8, 1.0), 6),
+               "tolerance_lower": None if failed else -0.1, "tolerance_upper": None if failed else 0.1,
+               "min_share": None if failed else 0.95, "purged": 0,
                # a QA-line job: 85 MB of per-sample arrays, ~12 MB of exports, ~60 kB of records
                "samples_bytes": 0 if failed else 85_000_000, "exports_bytes": 0 if failed else 12_000_000,
                "records_bytes": 0 if failed else 60_000}
@@ -132,12 +137,21 @@ def run(url: str, n: int, label: str) -> dict:
         settings = Settings(database_url=url, storage_url=f"file://{store}", broker_url="memory://", api_keys="")
         route = []
         with TestClient(create_app(settings)) as client:
+            cpu = time.process_time()  # the client and the app's thread are this process: its CPU time
             for _ in range(200):
                 part = f"P-{rng.randrange(parts)}"
                 clock = time.perf_counter()
                 response = client.get("/v1/jobs", params={"label.part": part})
                 route.append(time.perf_counter() - clock)
                 assert response.status_code == 200 and len(response.json()["jobs"]) == 50, response.text
+            route_cpu = (time.process_time() - cpu) / 200
+            charts = []  # GET /v1/trends: 10,000 points, the chart, the rules and Cpk, as JSON
+            for i in range(10):
+                clock = time.perf_counter()
+                response = client.get("/v1/trends", params={"label.part": f"P-{i % parts}", "metric": "max",
+                                                            "limit": 10_000})
+                charts.append(time.perf_counter() - clock)
+                assert response.status_code == 200 and response.json()["count"] > 9000, response.text[:300]
             harness = []  # what the in-process client itself costs: a route that does nothing
             for _ in range(200):
                 clock = time.perf_counter()
@@ -177,6 +191,8 @@ def run(url: str, n: int, label: str) -> dict:
             "route_p50_ms": round(statistics.median(route) * 1000, 2),
             "route_p99_ms": round(percentile(route, 99) * 1000, 2),
             "healthz_p50_ms": round(statistics.median(harness) * 1000, 2),
+            "route_cpu_ms": round(route_cpu * 1000, 2),
+            "trend_route_p50_ms": round(statistics.median(charts) * 1000, 1),
             "paging_matches": matches, "paging_s": round(paging, 3),
             "trend_points": points, "trend_p50_ms": round(statistics.median(trends) * 1000, 1),
             "bytes_per_job": round(size / n),
@@ -212,8 +228,10 @@ def main() -> None:
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in results:
         print(f"| {r['database']} | {r['rows']:,} | {r['insert_s']} s ({r['rows_per_s']:,}/s) | "
-              f"{r['first_page_p50_ms']} / {r['first_page_p99_ms']} ms | {r['route_p50_ms']} / {r['route_p99_ms']} ms (healthz {r['healthz_p50_ms']}) | "
-              f"{r['paging_matches']:,} in {r['paging_s']} s | {r['trend_points']:,} in {r['trend_p50_ms']} ms | "
+              f"{r['first_page_p50_ms']} / {r['first_page_p99_ms']} ms | {r['route_p50_ms']} / {r['route_p99_ms']} ms "
+              f"(healthz {r['healthz_p50_ms']}, CPU {r['route_cpu_ms']}) | "
+              f"{r['paging_matches']:,} in {r['paging_s']} s | {r['trend_points']:,} in {r['trend_p50_ms']} ms "
+              f"(route {r['trend_route_p50_ms']}) | "
               f"{r['bytes_per_job']} | {r['accept_write_p50_ms']} / {r['accept_write_p99_ms']} ms | "
               f"{r['metrics_counts_p50_ms']} ms |")
     if args.json:

@@ -23,9 +23,10 @@ TERMINAL = ("succeeded", "failed", "cancelled")
 UPLOAD_PREFIX = "upload:"
 # The form of a callback URL, in the schema too (clients see it); the validator below is the whole check.
 CALLBACK_PATTERN = r"^[Hh][Tt][Tt][Pp][Ss]?://[^/?#\s]+([/?#]\S*)?$"
-JOB_EVENTS = ("job.succeeded", "job.failed", "job.cancelled")  # a job's end, sent to callback_url by default
-EVENTS = JOB_EVENTS + ("trend.alarm",)  # trend.alarm: sent only to a callback that opts in (callback_events)
 Event = Literal["job.succeeded", "job.failed", "job.cancelled", "trend.alarm"]
+# a job's end, sent to callback_url by default
+JOB_EVENTS: tuple[Event, ...] = ("job.succeeded", "job.failed", "job.cancelled")
+EVENTS: tuple[Event, ...] = JOB_EVENTS + ("trend.alarm",)  # trend.alarm: only to a callback that opts in
 
 
 class JobSpec(BaseModel):

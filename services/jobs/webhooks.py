@@ -20,6 +20,12 @@ Where it connects: the URL's host is resolved and checked against the callback p
 (:mod:`services.jobs.callbacks`), and the request goes to a checked address with the name as ``Host`` and TLS
 server name, so the name is not resolved a second time between the check and the connection.
 
+Events: a job's callback gets the job's end (``job.<state>``) unless its spec's ``callback_events``
+leaves it out, and ``trend.alarm`` only if it lists it: a succeeded job whose point violates a Western
+Electric rule on a label's control chart (:func:`trend_alarm`). An alarm is its own delivery (its
+record ``alarm.json`` holds the body it found, so every attempt sends the same; ``Abstand-Delivery``
+``<id>.alarm.<attempt>``), signed and retried as the job's own; the task names it as its fifth argument.
+
 Signature: ``Abstand-Signature: t=<unix seconds>,v2=<hex HMAC-SHA256(secret, f"{t}\\n{delivery}\\n{event}\\n"
 + raw body)>`` over the ``Abstand-Delivery`` and ``Abstand-Event`` headers too (:mod:`services.jobs.signature`;
 receivers check it with ``services.jobs.verify_webhook``).

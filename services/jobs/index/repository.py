@@ -190,8 +190,7 @@ class Index:
             query = query.where(jobs.c.id <= until_id)
         with self.engine.connect() as connection:
             found = connection.execute(query.limit(limit)).all()
-        found.reverse()
-        return [tuple(row) for row in found]
+        return [tuple(row) for row in reversed(found)]
 
     def counts(self) -> dict[tuple[str, str], int]:
         """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
