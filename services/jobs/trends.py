@@ -124,7 +124,11 @@ def western_electric(values: np.ndarray, centre: float, sigma: float) -> list[li
     for name, needed, window, k in _ZONE_RULES:
         above, below = beyond(values, centre, sigma, k)
         hits[name] = rule_hits(above, needed, window) | rule_hits(below, needed, window)
-    return [[name for name in RULES if hits[name][i]] for i in range(len(values))]
+    out: list[list[str]] = [[] for _ in values]
+    for name in RULES:  # in rule order, and only where a rule fires: most points have none
+        for i in np.flatnonzero(hits[name]).tolist():
+            out[i].append(name)
+    return out
 
 
 def chart(values: np.ndarray) -> Chart:
@@ -169,8 +173,6 @@ def document(label: dict[str, str], metric: str, found: list[tuple]) -> dict:
     The band is the newest job's that has one (a part number's band seldom changes; when it does, the
     chart is held to the band in force now).
     """
-    from services.jobs.index.rows import to_iso
-
     values = np.array([row[2] for row in found], dtype=float)
     drawn = chart(values)
     band = None
@@ -178,9 +180,11 @@ def document(label: dict[str, str], metric: str, found: list[tuple]) -> dict:
         band = tolerance_of(metric, row[3], row[4], row[5])
         if band is not None:
             break
+    # the ISO times of services.jobs.now (UTC, milliseconds) for every point at once
+    times = np.datetime_as_string(np.array([row[1] for row in found], dtype="datetime64[ms]"), unit="ms")
     return {"label": dict(label), "metric": metric,
-            "points": [{"job_id": row[0], "time": to_iso(row[1]), "value": float(row[2]), "violations": rules}
-                       for row, rules in zip(found, drawn.violations, strict=True)],
+            "points": [{"job_id": row[0], "time": f"{at}+00:00", "value": float(row[2]), "violations": rules}
+                       for row, at, rules in zip(found, times.tolist(), drawn.violations, strict=True)],
             "centre": drawn.centre, "sigma": drawn.sigma,
             "limits": None if drawn.sigma is None else {"lower": drawn.lower, "upper": drawn.upper},
             "cpk": cpk(metric, drawn.centre, drawn.sigma, band), "tolerance": band, "count": len(found)}
