@@ -164,11 +164,12 @@ def run(url: str, n: int, label: str) -> dict:
         if cursor is None:
             break
     paging = time.perf_counter() - clock
-    trends, points = [], 0
+    trends, points, cpu = [], 0, time.process_time()
     for i in range(20):
         clock = time.perf_counter()
         points = len(index.trend(TENANT, "max_deviation", labels={"part": f"P-{i % parts}"}))
         trends.append(time.perf_counter() - clock)
+    trend_cpu = (time.process_time() - cpu) / 20  # this process's: SQLite's work, not PostgreSQL's
     counts = []
     for _ in range(5):  # what a /metrics scrape asks the index: jobs by state, webhooks, bytes by kind
         clock = time.perf_counter()
@@ -195,6 +196,7 @@ def run(url: str, n: int, label: str) -> dict:
             "trend_route_p50_ms": round(statistics.median(charts) * 1000, 1),
             "paging_matches": matches, "paging_s": round(paging, 3),
             "trend_points": points, "trend_p50_ms": round(statistics.median(trends) * 1000, 1),
+            "trend_cpu_ms": round(trend_cpu * 1000, 1),
             "bytes_per_job": round(size / n),
             "metrics_counts_p50_ms": round(statistics.median(counts) * 1000, 1),
             "accept_write_p50_ms": round(statistics.median(accepts) * 1000, 2),
@@ -231,7 +233,7 @@ def main() -> None:
               f"{r['first_page_p50_ms']} / {r['first_page_p99_ms']} ms | {r['route_p50_ms']} / {r['route_p99_ms']} ms "
               f"(healthz {r['healthz_p50_ms']}, CPU {r['route_cpu_ms']}) | "
               f"{r['paging_matches']:,} in {r['paging_s']} s | {r['trend_points']:,} in {r['trend_p50_ms']} ms "
-              f"(route {r['trend_route_p50_ms']}) | "
+              f"(CPU {r['trend_cpu_ms']}, route {r['trend_route_p50_ms']}) | "
               f"{r['bytes_per_job']} | {r['accept_write_p50_ms']} / {r['accept_write_p99_ms']} ms | "
               f"{r['metrics_counts_p50_ms']} ms |")
     if args.json:
