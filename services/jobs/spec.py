@@ -47,7 +47,7 @@ class JobSpec(BaseModel):
                                      json_schema_extra={"pattern": CALLBACK_PATTERN},
                                      description="http(s) URL that gets the job's status, signed, once it ends "
                                                  "(see docs/service.md).")
-    callback_events: list[Event] = Field(list(JOB_EVENTS), max_length=len(EVENTS),
+    callback_events: list[Event] = Field(list(JOB_EVENTS), min_length=1, max_length=len(EVENTS),
                                          description="The events callback_url gets: the job's end (job.<state>, "
                                                      "by default) and, when listed, trend.alarm (its point on a "
                                                      "label's control chart violates a rule; see docs/service.md).")
@@ -125,7 +125,8 @@ def alarm_key(tenant: str, job_id: str) -> str:
 def subscribed(spec: dict, event: str) -> bool:
     """Whether a job's callback gets ``event`` (a job spec as stored: ``callback_events`` defaults to the
     job's end, as for jobs accepted before it existed)."""
-    return bool(spec.get("callback_url")) and event in (spec.get("callback_events") or JOB_EVENTS)
+    events = spec.get("callback_events")
+    return bool(spec.get("callback_url")) and event in (JOB_EVENTS if events is None else events)
 
 
 def artifact_key(tenant: str, job_id: str, name: str) -> str:

@@ -192,3 +192,22 @@ def test_a_row_from_a_manifest_holds_every_trend_figure_and_its_band():
     bare = rows.from_manifest(manifests.build_manifest(job, "succeeded", started_at=spec.now(), summary={
         "directions": {"actual_to_reference": {"max": 0.3, "mean": 0.1, "rms": 0.15, "p90": 0.25}}}))
     assert bare["share_in_tolerance"] is None and bare["tolerance_lower"] is None and bare["p90"] == 0.25
+
+
+def test_a_callback_gets_the_events_it_lists_and_the_job_s_end_by_default():
+    from pydantic import ValidationError
+
+    from services.jobs.spec import JobSpec, subscribed
+
+    url = "https://receiver.example/hook"
+    default = JobSpec(reference="t/a.obj", actual="t/b.obj", callback_url=url).model_dump(mode="json")
+    assert [subscribed(default, e) for e in spec.EVENTS] == [True, True, True, False]
+    alarm_only = JobSpec(reference="t/a.obj", actual="t/b.obj", callback_url=url,
+                         callback_events=["trend.alarm"]).model_dump(mode="json")
+    assert [subscribed(alarm_only, e) for e in spec.EVENTS] == [False, False, False, True]
+    older = {"callback_url": url}  # a job accepted before callback_events existed
+    assert subscribed(older, "job.failed") and not subscribed(older, "trend.alarm")
+    assert not subscribed({"callback_url": None, "callback_events": ["trend.alarm"]}, "trend.alarm")
+    for events in ([], ["job.started"]):
+        with pytest.raises(ValidationError):
+            JobSpec(reference="t/a.obj", actual="t/b.obj", callback_url=url, callback_events=events)
