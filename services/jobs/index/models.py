@@ -33,6 +33,12 @@ jobs = Table(
     Column("max_deviation", Float),
     Column("mean", Float),
     Column("rms", Float),
+    # trends (revision 0003): the other figures a trend shows, and the tolerance band of the verdict
+    Column("p90", Float),
+    Column("share_in_tolerance", Float),
+    Column("tolerance_lower", Float),
+    Column("tolerance_upper", Float),
+    Column("min_share", Float),
     # retention (revision 0002): the bytes of the job's artifacts by kind, and the kinds purged (bits of
     # services.jobs.retention.KINDS)
     Column("purged", Integer, nullable=False, server_default="0"),
@@ -71,6 +77,17 @@ webhooks = Table(
     Column("attempts", Integer, nullable=False),
     Column("last_status", Integer),
     Column("last_at_ms", BigInteger),
+    sqlite_with_rowid=False,
+)
+
+totals = Table(  # jobs and stored bytes by tenant and state, kept by triggers on jobs (revision 0004)
+    "totals", metadata,
+    Column("tenant", String(64), primary_key=True),
+    Column("state", String(16), primary_key=True),
+    Column("jobs", BigInteger, nullable=False),
+    Column("samples_bytes", BigInteger, nullable=False),
+    Column("exports_bytes", BigInteger, nullable=False),
+    Column("records_bytes", BigInteger, nullable=False),
     sqlite_with_rowid=False,
 )
 

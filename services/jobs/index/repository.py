@@ -9,14 +9,15 @@ is accepted (they are its spec's), so they are only ever added.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
+from functools import cached_property
 from typing import Any
 
 from sqlalchemy import ColumnClause, and_, delete, exists, func, literal_column, or_, select, update
 from sqlalchemy.engine import Connection, Engine
 
 from services.jobs.index import database
-from services.jobs.index.models import batches, index_state, job_labels, jobs, webhooks
-from services.jobs.index.rows import FIGURES, to_ms
+from services.jobs.index.models import batches, index_state, job_labels, jobs, totals, webhooks
+from services.jobs.index.rows import BAND, FIGURES, to_ms
 from services.jobs.spec import STATES, TERMINAL, id_floor
 
 JOB_COLUMNS = [c.name for c in jobs.columns]
@@ -51,6 +52,21 @@ class Index:
         self.engine = engine
         self.insert = _insert(engine.dialect.name)
 
+    @cached_property
+    def _upserts(self):
+        """The statements of :meth:`put_many`, made once: building them took as long as the write itself.
+
+        One statement, many parameter sets: SQLAlchemy batches them into multi-row INSERTs itself
+        ("insertmanyvalues"), and compiles the statement once (its cache).
+        """
+        statement = self.insert(jobs)
+        changed = {name: statement.excluded[name] for name in JOB_COLUMNS if name not in ("tenant", "id")}
+        # never back from an end: a terminal row is replaced by a terminal row only
+        statement = statement.on_conflict_do_update(
+            index_elements=["tenant", "id"], set_=changed,
+            where=jobs.c.state.not_in(ENDED) | statement.excluded.state.in_(ENDED))
+        return statement, self.insert(job_labels).on_conflict_do_nothing()
+
     # writes ------------------------------------------------------------------------------------------
     def put(self, row: dict) -> None:
         """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields)."""
@@ -61,15 +77,7 @@ class Index:
         if connection is None:
             with self.engine.begin() as connection:
                 return self.put_many(rows, connection)
-        # One statement, many parameter sets: SQLAlchemy batches them into multi-row INSERTs itself
-        # ("insertmanyvalues"), and the statement is compiled once, not once per chunk of values.
-        statement = self.insert(jobs)
-        changed = {name: statement.excluded[name] for name in JOB_COLUMNS if name not in ("tenant", "id")}
-        # never back from an end: a terminal row is replaced by a terminal row only
-        statement = statement.on_conflict_do_update(
-            index_elements=["tenant", "id"], set_=changed,
-            where=jobs.c.state.not_in(ENDED) | statement.excluded.state.in_(ENDED))
-        labelled = self.insert(job_labels).on_conflict_do_nothing()
+        statement, labelled = self._upserts
         for start in range(0, len(rows), CHUNK):
             chunk = rows[start:start + CHUNK]
             connection.execute(statement, [{name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
@@ -114,7 +122,7 @@ class Index:
 
     def clear(self, connection: Connection) -> None:
         """Delete every row of every table (``abstand index rebuild`` fills them again in the same transaction)."""
-        for table in (job_labels, jobs, batches, webhooks, index_state):
+        for table in (totals, job_labels, jobs, batches, webhooks, index_state):
             connection.execute(delete(table))
 
     def set_mark(self, name: str, value: str) -> None:
@@ -167,22 +175,29 @@ class Index:
         return rows, rows[-1]["id"] if more else None
 
     def trend(self, tenant: str, figure: str, *, labels: dict[str, str] | None = None,
-              created_after: str | None = None, created_before: str | None = None,
-              limit: int = 10_000) -> list[tuple[str, int | None, float | None, bool | None]]:
-        """``(job id, created ms, figure, passed)`` of the tenant's ended jobs matching ``labels``, oldest
-        first: the series of one part number over the archive. ``figure`` is one of :data:`FIGURES`."""
+              created_after: str | None = None, created_before: str | None = None, until_id: str | None = None,
+              limit: int = 10_000) -> list[tuple]:
+        """The series of one part number over the archive: ``(job id, created ms, figure, tolerance_lower,
+        tolerance_upper, min_share)`` of the tenant's succeeded jobs matching ``labels`` that have the
+        figure, the last ``limit`` of them (up to ``until_id`` inclusive, if given), oldest first.
+        ``figure`` is one of :data:`FIGURES`."""
         if figure not in FIGURES:
             raise ValueError(f"figure: one of {', '.join(FIGURES)}, not {figure!r}")
+        columns = [jobs.c.id, jobs.c.created_ms, jobs.c[figure], *(jobs.c[name] for name in BAND)]
         query = self._filtered(tenant, labels or {}, ("succeeded",), None, created_after, created_before, None,
-                               columns=[jobs.c.id, jobs.c.created_ms, jobs.c[figure], jobs.c.passed])
+                               columns=columns, descending=True).where(jobs.c[figure].is_not(None))
+        if until_id is not None:
+            query = query.where(jobs.c.id <= until_id)
         with self.engine.connect() as connection:
-            return [tuple(row) for row in connection.execute(query.limit(limit))]
+            found = connection.execute(query.limit(limit)).all()
+        return [tuple(row) for row in reversed(found)]
 
     def counts(self) -> dict[tuple[str, str], int]:
-        """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge)."""
-        query = select(jobs.c.tenant, jobs.c.state, func.count()).group_by(jobs.c.tenant, jobs.c.state)
+        """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
+        triggers keep (revision 0004): a few rows, however many jobs."""
+        query = select(totals.c.tenant, totals.c.state, totals.c.jobs).where(totals.c.jobs > 0)
         with self.engine.connect() as connection:
-            return {(tenant, state): n for tenant, state, n in connection.execute(query)}
+            return {(tenant, state): int(n) for tenant, state, n in connection.execute(query)}
 
     def webhook_counts(self) -> dict[tuple[str, str], int]:
         query = select(webhooks.c.tenant, webhooks.c.state, func.count()).group_by(webhooks.c.tenant,
@@ -190,7 +205,8 @@ class Index:
         with self.engine.connect() as connection:
             return {(tenant, state): n for tenant, state, n in connection.execute(query)}
 
-    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor, columns=None):
+    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor, columns=None,
+                  descending=False):
         unknown = set(states) - set(STATES)
         if unknown:
             raise ValueError(f"state: unknown state {sorted(unknown)[0]!r}")
@@ -220,7 +236,7 @@ class Index:
             query = query.where(jobs.c.state.in_(list(states)))
         if verdict is not None:
             query = query.where(jobs.c.passed.is_(verdict))
-        return query.order_by(order)
+        return query.order_by(order.desc() if descending else order)
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
         """``(tenant, id)`` of up to ``limit`` ended jobs, oldest end first, with a kind whose lifetime
@@ -242,11 +258,12 @@ class Index:
             return [(tenant, job_id) for tenant, job_id in connection.execute(query)]
 
     def stored_bytes(self) -> dict[tuple[str, str], int]:
-        """``{(tenant, kind): bytes}`` of the artifacts in the store, by the index (the metrics' gauge)."""
+        """``{(tenant, kind): bytes}`` of the artifacts in the store, by the index (the metrics' gauge),
+        from the totals the triggers keep."""
         from services.jobs.kinds import KINDS
 
-        query = select(jobs.c.tenant, *(func.coalesce(func.sum(jobs.c[f"{kind}_bytes"]), 0) for kind in KINDS)
-                       ).group_by(jobs.c.tenant)
+        query = select(totals.c.tenant, *(func.sum(totals.c[f"{kind}_bytes"]) for kind in KINDS)
+                       ).group_by(totals.c.tenant).having(func.sum(totals.c.jobs) > 0)
         with self.engine.connect() as connection:
             return {(row[0], kind): int(row[i + 1]) for row in connection.execute(query)
                     for i, kind in enumerate(KINDS)}
