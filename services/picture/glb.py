@@ -151,7 +151,7 @@ def write_glb(path: Path, picture: Picture, legend: LegendGeometry, caption_png:
         glb.gltf.nodes.append(gl.Node(name=f"callout_{c.number}", translation=list(c.point),
                                       extras={"label": c.text, "kind": c.kind, "name": c.name, "value": c.value,
                                               "direction": c.direction, "sample": c.sample,
-                                              "normal": list(c.normal)}))
+                                              "normal": None if c.normal is None else list(c.normal)}))
     glb.save(path, {"legend": legend_name, "range": [picture.scale.low, picture.scale.high],
                     "units": picture.text.units, "title": picture.text.title})
     return {"nodes": [n.name for n in glb.gltf.nodes]}

@@ -20,6 +20,7 @@ normals, estimated from neighbours over the whole scan), an alignment (its fit n
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import sys
@@ -51,6 +52,7 @@ from services.surface.load import Surface, load_surface
 from services.surface.sampling import Samples, sample_surface
 from services.surface.stream import PointSource
 from services.surface.streamed import declared_points, open_stream
+from services.surface.units import convert_units
 
 NAME = "actual_to_reference"
 
@@ -88,6 +90,26 @@ def refusal(preset: Preset, points: int) -> str | None:
     return None
 
 
+def reference_refusal(preset: Preset, reference: Surface) -> str | None:
+    """Why a streamed run against this loaded ``reference`` would not be exact (None: it would)."""
+    if reference.report.get("cad"):
+        return ("a CAD nominal's tessellation deflection widens the verdict and its bounds, which the streamed "
+                "run does not do yet: set streaming.enabled=false to read the scan whole")
+    if preset.regions and reference.regions is not None:
+        return ("the reference defines regions, whose figures the streamed run does not compute yet: set "
+                "regions=false, or streaming.enabled=false to read the scan whole")
+    return None
+
+
+def _units(reference: Surface, source: PointSource, preset: Preset, corners: np.ndarray) -> tuple[float, dict, list]:
+    """What the streamed points are multiplied by to be in the reference's unit, the summary's ``units`` and
+    the likely-unit-mistake warning, as ``convert_units`` gives them for a cloud spanning ``corners``."""
+    proxy = Surface(source.path, corners, None, None, {"units": source.units})
+    _, units, warnings = convert_units({"reference": reference, "actual": proxy}, preset.units.reference,
+                                       preset.units.actual)
+    return float(units["scale_applied"]), units, warnings
+
+
 def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_dir: str | Path,
                  progress: Progress | None = None, *, caches: Caches | None = None, max_bytes: int | None = None,
                  on_artifact: Callable[[Path], None] | None = None) -> dict:
@@ -108,6 +130,10 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     clock = time.perf_counter()
     report("loading", 0.0)
     ref = load_surface(reference, max_bytes=max_bytes, cache=caches.surfaces)
+    why = reference_refusal(preset, ref)
+    if why:
+        raise AbstandInputError(f"{actual}: streamed scan: {why}")
+    factor, _, _ = _units(ref, source, preset, np.zeros((1, 3)))
     if preset.distance.mode == "surface" and ref.faces is not None:
         caches.indexes.build_in_background(ref.vertices, ref.faces, signed=preset.distance.signed)
     digest = _hash_in_background(source.path)
@@ -138,6 +164,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     scale: dict[str, Any] = {"diagonal": ref.diagonal, "of": "reference"}
     if preset.scenario == "symmetric":
         low, high = _bbox(source, chunk_size)
+        low, high = low * factor, high * factor
         points = np.vstack([ref.vertices.min(axis=0), ref.vertices.max(axis=0), low, high])
         scale = {"diagonal": float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))), "of": "both inputs"}
     comparison = Comparison(preset, {"reference": ref, "actual": cloud}, samples, [NAME], scale, warnings, caches)
@@ -160,12 +187,16 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     written = chunks = 0
     reading = 0.0
     normals_seen = False
+    attributes: set[str] = set()
     tick = time.perf_counter()
     for first, chunk in _numbered(source.chunks(chunk_size)):
         reading += time.perf_counter() - tick
         chunks += 1
+        if factor != 1.0:  # into the reference's unit, as convert_units scales a whole cloud
+            chunk = dataclasses.replace(chunk, points=chunk.points * factor)
         low, high = np.minimum(low, chunk.points.min(axis=0)), np.maximum(high, chunk.points.max(axis=0))
         normals_seen |= chunk.normals is not None
+        attributes |= {name for name in ("colors", "intensity") if getattr(chunk, name) is not None}
         pick: slice | np.ndarray = slice(None)
         if keys is not None and threshold is not None:
             pick = np.flatnonzero(keys.random_raw(len(chunk.points)) <= threshold)
@@ -198,7 +229,11 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     timings["reading"] = reading
     report("distances", 1.0)
 
-    actual_report = _cloud_report(source, digest(), low, high, normals_seen)
+    actual_report = _cloud_report(source, digest(), low, high, normals_seen, attributes)
+    if factor != 1.0:
+        actual_report["scale_applied"] = factor
+    _, units, unit_warnings = _units(ref, source, preset, np.vstack([low, high]))
+    warnings = unit_warnings + warnings
     clock = time.perf_counter()
     everything = np.concatenate(extremes) if extremes else np.zeros(0)
     source_proxy = Surface(source.path, np.broadcast_to(np.zeros(3), (source.count, 3)), None, None, {})
@@ -250,6 +285,8 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     summary["versions"] = _versions()
     summary["warnings"] = warnings
     summary["alignment"] = block("none", identity())
+    summary["units"] = units
+    summary["regions"] = None  # a reference with regions is refused (reference_refusal)
     timings["statistics"] = time.perf_counter() - clock
     report("statistics", 1.0)
 
@@ -373,7 +410,8 @@ def _hash_in_background(path: str) -> Callable[[], str]:
     return get
 
 
-def _cloud_report(source: PointSource, sha256: str, low: np.ndarray, high: np.ndarray, normals: bool) -> dict:
+def _cloud_report(source: PointSource, sha256: str, low: np.ndarray, high: np.ndarray, normals: bool,
+                  attributes: set[str]) -> dict:
     """The input report ``load_surface`` gives a point cloud (``services.surface.load``), from the pass."""
     warnings = [] if normals else [
         "streamed: normals not estimated (they need the neighbours over the whole scan); only comparisons that "
@@ -386,4 +424,5 @@ def _cloud_report(source: PointSource, sha256: str, low: np.ndarray, high: np.nd
         "outward": None, "flipped": False, "volume": None,
         "bbox": {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))},
         "area": None, "units": source.units, "normals": "file" if normals else "none", "warnings": warnings,
+        "point_attributes": sorted(attributes), "regions": None,
     }

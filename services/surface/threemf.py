@@ -11,6 +11,9 @@ acting on row vectors: ``p' = p @ M[:3] + M[3]``.
 from __future__ import annotations
 
 import ctypes
+import locale
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +26,23 @@ _UNITS = {0: "micrometers", 1: "millimeters", 2: "centimeters", 3: "inches", 4: 
 _MAX_DEPTH = 32  # components nested deeper than this are a cycle (lib3mf refuses true cycles too)
 
 
+@contextmanager
+def _locale_kept() -> Iterator[None]:
+    """lib3mf's reader sets the process's C locale to "C" and leaves it so; Python's ``open`` then decodes
+    text as ASCII everywhere in the process (a UTF-8 file read later fails): put the locale back."""
+    saved = locale.setlocale(locale.LC_ALL)
+    try:
+        yield
+    finally:
+        locale.setlocale(locale.LC_ALL, saved)
+
+
 def read_3mf(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
+    with _locale_kept():
+        return _read_3mf(path, data, max_elements)
+
+
+def _read_3mf(path: Path, data: bytes, max_elements: int | None) -> RawSurface:
     lib3mf = library("lib3mf", path)
     wrapper = lib3mf.get_wrapper()
     model = wrapper.CreateModel()

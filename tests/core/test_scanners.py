@@ -3,6 +3,7 @@ as text (PTS, XYZ), read back and compared with what was written; damaged ones r
 
 from __future__ import annotations
 
+import locale
 import struct
 import sys
 from pathlib import Path
@@ -250,7 +251,7 @@ TETRA = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0, 2.25, 0.0], [0.0, 0.0,
 TETRA_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
 
 
-def test_3mf_build_items_are_placed_by_their_transforms_and_its_unit_is_reported(tmp_path):
+def test_3mf_build_items_are_placed_by_their_transforms_and_its_unit_is_reported(tmp_path, locale_kept):
     turn = np.eye(4)
     turn[:3, :3] = Rotation.from_euler("xyz", [20, -35, 70], degrees=True).as_matrix()
     turn[:3, 3] = [10.0, -5.0, 2.5]
@@ -270,7 +271,24 @@ def test_3mf_build_items_are_placed_by_their_transforms_and_its_unit_is_reported
     assert mesh.report["volume"] == pytest.approx(2 * 1.5 * 2.25 * 0.75 / 6, rel=1e-6)
 
 
-def test_3mf_components_are_placed_by_their_transforms_within_the_build_item(tmp_path):
+@pytest.fixture
+def locale_kept():
+    """lib3mf's writer, used by these tests, leaves the process's locale at "C": put it back after the test."""
+    saved = locale.setlocale(locale.LC_ALL)
+    yield saved
+    locale.setlocale(locale.LC_ALL, saved)
+
+
+def test_reading_a_3mf_leaves_the_process_locale_as_it_was(tmp_path, locale_kept):
+    path = write_3mf(tmp_path / "part.3mf", TETRA, TETRA_FACES, [np.eye(4)])
+    locale.setlocale(locale.LC_ALL, locale_kept)  # the writer's change undone: only the reader is judged
+    encoding = locale.getpreferredencoding(False)
+    read_surface(path, path.read_bytes(), "3mf")
+    assert locale.setlocale(locale.LC_ALL) == locale_kept
+    assert locale.getpreferredencoding(False) == encoding  # open() still decodes text as before
+
+
+def test_3mf_components_are_placed_by_their_transforms_within_the_build_item(tmp_path, locale_kept):
     wrapper = lib3mf.get_wrapper()
     model = wrapper.CreateModel()
     mesh = model.AddMeshObject()
@@ -306,7 +324,7 @@ def test_3mf_components_are_placed_by_their_transforms_within_the_build_item(tmp
     assert raw.units == "millimeters"  # the 3MF default
 
 
-def test_a_truncated_3mf_is_refused(tmp_path):
+def test_a_truncated_3mf_is_refused(tmp_path, locale_kept):
     data = write_3mf(tmp_path / "part.3mf", TETRA, TETRA_FACES, [np.eye(4)]).read_bytes()
     (tmp_path / "cut.3mf").write_bytes(data[: len(data) - 40])
     assert "3MF" in refusal(tmp_path / "cut.3mf")

@@ -46,7 +46,7 @@ class Callout:
     direction: str
     sample: int
     point: tuple[float, float, float]
-    normal: tuple[float, float, float]
+    normal: tuple[float, float, float] | None  # None: the sample has none (a streamed or bare cloud)
     value: float
     offset: float = 0.0
 
@@ -97,7 +97,7 @@ def worst_callouts(results: dict[str, DirectionResult], count: int, radius: floa
     while len(chosen) < count and free.any():
         best = int(np.flatnonzero(free)[np.argmax(badness[free])])
         chosen.append(Callout(len(chosen) + 1, "worst", f"worst {len(chosen) + 1}", direction_names[which[best]],
-                              int(row[best]), _triple(point[best]), _triple(normal[best]), float(value[best])))
+                              int(row[best]), _triple(point[best]), _unit(normal[best]), float(value[best])))
         free &= np.einsum("ij,ij->i", point - point[best], point - point[best]) > radius * radius
     return chosen
 
@@ -123,12 +123,16 @@ def reference_point_callouts(results: dict[str, DirectionResult], points: list, 
         assert best is not None
         offset, name, row, r = best
         out.append(Callout(first_number + i, "reference_point", ref.name, name, row, _triple(target),
-                           _triple(r.samples.normals[row]), float(r.result.distance[row]), offset))
+                           _unit(r.samples.normals[row]), float(r.result.distance[row]), offset))
     return out
 
 
 def _triple(v) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _unit(v) -> tuple[float, float, float] | None:
+    return _triple(v) if np.all(np.isfinite(v)) else None
 
 
 def overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> bool:

@@ -193,7 +193,8 @@ DECLUTTER = """<script>
 def _viewer(content: Content) -> str:
     hotspots = "".join(
         f'<button class="hotspot {c.kind}" slot="hotspot-{c.number}" data-position="{_xyz(c.point)}" '
-        f'data-normal="{_xyz(c.normal)}" data-visibility-attribute="visible">{escape(c.text)}</button>'
+        + (f'data-normal="{_xyz(c.normal)}" ' if c.normal is not None else "")
+        + f'data-visibility-attribute="visible">{escape(c.text)}</button>'
         for c in content.callouts)
     return ('<section class="viewer"><h2>3D view</h2>'
             f'<model-viewer id="viewer" src="{data_uri(content.glb or b"", "model/gltf-binary")}" camera-controls '

@@ -59,7 +59,7 @@ def render_one(name: str, rotation: np.ndarray, picture: Picture, callouts: list
                size: tuple[int, int]) -> View:
     image, project = render_view(picture, size, rotation)
     canvas_size = (size[0] + 2 * MARGIN, size[1] + 2 * MARGIN)
-    shown = [c for c in callouts if float(np.dot(c.normal, rotation[2])) > 0]
+    shown = [c for c in callouts if c.normal is None or float(np.dot(c.normal, rotation[2])) > 0]
     font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), FONT_PX)
     anchors = (project(np.array([c.point for c in shown]))[:, :2] + MARGIN if shown else np.empty((0, 2)))
     sizes = np.array([_text_size(font, c.text) for c in shown]).reshape(-1, 2) + 2 * LABEL_PAD
