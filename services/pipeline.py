@@ -367,6 +367,10 @@ def run_comparison(
     # A first run compiles before its first stage, so that the time is timings["compile"] alone; later
     # runs load the kernels from numba's cache while the inputs load (the index is built in a thread).
     # a fit queries the engine before the comparison does: its kernels are loaded first, outside its timing
+    if "report" in preset.export.formats:  # its PDF writer takes seconds to import: meanwhile, compare
+        from services.picture.report.pdf import import_in_background
+
+        import_in_background()
     compile_first = kernels_compiled() is False or preset.alignment.mode in ("best_fit", "reference_points")
     if compile_first:
         timings["compile"] = _warm_up(preset)

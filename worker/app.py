@@ -37,6 +37,9 @@ def warm_up() -> None:
     numba.config.THREADING_LAYER = "forksafe"
     try:
         from services.picture import export  # noqa: F401
+        from services.picture.report.pdf import pdf_writer_missing
+
+        pdf_writer_missing()  # imports WeasyPrint (seconds): the report's PDF writer
         from services.pipeline import warm_up_kernels
 
         warm_up_kernels()

@@ -113,8 +113,9 @@ def _report(out_dir: Path, summary: dict, preset: Preset, picture: Picture, lege
             write_caption_texture(captions, picture.scale, picture.text, "excluded" if picture.any_excluded else None)
             write_glb(Path(tmp, "scene.glb"), picture, legend, captions, LEGEND, callouts)
             glb = Path(tmp, "scene.glb").read_bytes()
+    histogram = out_dir / "histogram.png" if "histogram" in preset.export.formats else None
     return write_report(out_dir, summary, preset, picture, callouts, out_dir / LEGEND, glb, _title(summary, preset),
-                        labels, directions)
+                        labels, directions, histogram)
 
 
 def _title(summary: dict, preset: Preset) -> str:

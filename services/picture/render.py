@@ -145,7 +145,7 @@ def render_view(picture: Picture, size: tuple[int, int] = (1000, 800), rotation:
             continue
         step = part.face_step
         rgb = picture.step_rgb(step)
-        triangles.append(part.vertices[part.faces])
+        triangles.append(_view(part.vertices)[part.faces])  # turned per vertex, not per corner (6x fewer)
         colours.append(np.column_stack([rgb, part.face_alpha]))
         surface.append(np.full(len(part.faces), len(surface)))
         # within COPLANAR of another surface: the actual's opaque faces over the reference's, a translucent
@@ -157,7 +157,7 @@ def render_view(picture: Picture, size: tuple[int, int] = (1000, 800), rotation:
     if len(picture.glyphs.start):
         vertices, faces = picture.glyphs.mesh()
         per = len(faces) // len(picture.glyphs.start)
-        triangles.append(vertices[faces])
+        triangles.append(_view(vertices)[faces])
         colours.append(np.column_stack([np.repeat(picture.glyph_scale.colors[picture.glyphs.step], per, axis=0),
                                         np.ones(len(faces))]))
         surface.append(np.full(len(faces), len(surface)))
@@ -165,7 +165,7 @@ def render_view(picture: Picture, size: tuple[int, int] = (1000, 800), rotation:
     clouds = [p for p in picture.surfaces if p.faces is None]
     if not triangles and not clouds:
         return Image.new("RGB", size, "white"), lambda points: np.zeros((len(points), 3))
-    tri = _view(np.concatenate(triangles).reshape(-1, 3)).reshape(-1, 3, 3) if triangles else np.empty((0, 3, 3))
+    tri = np.concatenate(triangles) if triangles else np.empty((0, 3, 3))
     rgba = np.concatenate(colours) if colours else np.empty((0, 4))
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)

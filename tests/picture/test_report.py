@@ -264,3 +264,26 @@ def test_report_alone_and_without_weasyprint_still_writes_the_html(meshes_dir, t
     assert any(w.startswith("report.pdf not written: WeasyPrint is not installed") for w in summary["warnings"])
     html = (tmp_path / "report.html").read_text()
     assert 'src="data:model/gltf-binary;base64,' in html and html.count('class="hotspot') == 5
+
+
+def test_the_report_shows_the_histogram_export_itself(job_run):
+    """With "histogram" exported too, the report embeds that very PNG (drawn once, not twice)."""
+    import base64
+
+    png = (job_run["out"] / "histogram.png").read_bytes()
+    html = (job_run["out"] / "report.html").read_text()
+    assert f'data:image/png;base64,{base64.b64encode(png).decode("ascii")}' in html
+
+
+def test_weasyprint_is_imported_in_the_background_once():
+    """The PDF writer's import starts in a thread (it overlaps the comparison); once imported, no thread."""
+    from services.picture.report.pdf import import_in_background
+
+    thread = import_in_background()
+    if thread is not None:
+        thread.join(120)
+        assert not thread.is_alive()
+    import sys
+
+    assert sys.modules.get("weasyprint") is not None
+    assert import_in_background() is None

@@ -34,9 +34,12 @@ def choose_callouts(results: dict[str, DirectionResult], preset: Preset, diagona
 
 def write_report(out_dir: Path, summary: dict, preset: Preset, picture: Picture, callouts: list[Callout],
                  legend_png: Path, glb: bytes | None, title: str, labels: dict[str, str] | None = None,
-                 directions: list[str] | None = None) -> tuple[list[Path], dict]:
+                 directions: list[str] | None = None, histogram_png: Path | None = None) -> tuple[list[Path], dict]:
     """Write ``report.html`` (with the live 3D view of ``glb``) and ``report.pdf`` (not where WeasyPrint is
     missing: a warning in ``summary`` says so).
+
+    ``histogram_png`` is the histogram export of the same ``directions`` when it was written (the report
+    shows that picture rather than drawing it again); otherwise the report draws it.
 
     Returns
     -------
@@ -44,13 +47,17 @@ def write_report(out_dir: Path, summary: dict, preset: Preset, picture: Picture,
     info : for ``summary["picture"]["report"]``: per view its image size and, per callout shown in it, the
         anchor and the label's box (x0, y0, x1, y1) in that image's pixels; per section the segments cut
     """
-    buffer = io.BytesIO()
-    histogram_figure(summary, picture, directions or list(summary.get("directions", {}))).savefig(
-        buffer, format="png", dpi=130)
+    if histogram_png is not None:
+        histogram = histogram_png.read_bytes()
+    else:
+        buffer = io.BytesIO()
+        histogram_figure(summary, picture, directions or list(summary.get("directions", {}))).savefig(
+            buffer, format="png", dpi=130)
+        histogram = buffer.getvalue()
     content = Content(summary=summary, title=title, labels=dict(labels or {}),
                       generated=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
                       views=render_views(picture, callouts), legend_png=legend_png.read_bytes(),
-                      histogram_png=buffer.getvalue(), callouts=callouts,
+                      histogram_png=histogram, callouts=callouts,
                       sections=section_plots(picture, list(preset.report.sections)), glb=glb)
     html_path, pdf_path = out_dir / HTML_NAME, out_dir / PDF_NAME
     html_path.write_text(render_html(content, interactive=True), encoding="utf-8")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import sys
+import threading
 from pathlib import Path
 
 MISSING = "report.pdf not written: WeasyPrint is not installed (pip install 'abstand[report]')"
@@ -15,6 +17,17 @@ def pdf_writer_missing() -> str | None:
     except (ImportError, OSError) as exc:  # OSError: the package is there but Pango's library is not
         return f"{MISSING}: {type(exc).__name__}: {str(exc)[:160]}"
     return None
+
+
+def import_in_background() -> threading.Thread | None:
+    """Start importing WeasyPrint in a daemon thread, so that its seconds of imports (Pango through cffi,
+    fontTools) overlap the comparison instead of following it; None when it is imported already (a worker
+    imports it before it forks its pool children). A later ``import weasyprint`` waits for this one."""
+    if "weasyprint" in sys.modules:
+        return None
+    thread = threading.Thread(target=pdf_writer_missing, name="import-weasyprint", daemon=True)
+    thread.start()
+    return thread
 
 
 def write_pdf(path: Path, html: str) -> None:
