@@ -28,3 +28,25 @@ def test_pool_children_run_the_parallel_engine_whatever_library_was_loaded_first
     result = subprocess.run([sys.executable, "-c", FORKED_ENGINE], timeout=300, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr[-2000:]
     assert result.stdout.split()[-1] in {"tbb", "workqueue"}  # the fork-safe layers
+
+
+FORKED_PDF = """
+import os, sys, tempfile
+from pathlib import Path
+from worker.app import warm_up
+warm_up()
+assert "weasyprint" in sys.modules, "the warm-up did not import the report's PDF writer"
+pid = os.fork()
+if pid == 0:
+    from services.picture.report.pdf import write_pdf
+    path = Path(tempfile.mkdtemp(), "child.pdf")
+    write_pdf(path, "<html><body><h1>PASS</h1><p>a forked pool child lays a PDF out</p></body></html>")
+    os._exit(0 if path.read_bytes().startswith(b"%PDF-") else 3)
+sys.exit(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+"""
+
+
+def test_the_warm_up_imports_weasyprint_and_a_forked_child_writes_a_pdf():
+    """WeasyPrint (Pango through cffi) is imported in the parent; a child forked after it still lays out a PDF."""
+    result = subprocess.run([sys.executable, "-c", FORKED_PDF], timeout=300, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr[-2000:]
