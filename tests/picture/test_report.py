@@ -123,6 +123,7 @@ def test_the_pdf_text_holds_the_verdict_the_part_and_the_worst_value(job_run):
     assert callouts[0]["value"] == worst  # the first callout is the worst sample
     upper = summary["directions"]["actual_to_reference"]["bounds"]["max"]["upper"]
     assert f"{upper:.6g}" in text  # the verdict's bounds
+    assert "Sign-off" in text and "Signature" in text  # a printed report is signed by hand
 
 
 def test_the_callouts_are_at_the_worst_samples_one_per_spot(job_run):

@@ -56,7 +56,10 @@ def test_the_html_shows_regions_and_the_alignment_pose_when_the_summary_has_them
                "directions": {"actual_to_reference": {"count": 3, "min": 0.0, "p50": 0.1, "p75": 0.2, "p90": 0.3,
                                                       "max": 0.4, "mean": 0.15, "rms": 0.2, "std": 0.1}},
                "warnings": ["input <x> has 3 boundary edges"],
-               "regions": {"bore <A>": {"count": 12, "max": 0.031}, "flange": {"count": 40, "max": 0.2}},
+               "regions": [{"name": "bore <A>", "area": 3.5, "count": 12, "min": -0.01, "mean": 0.01, "max": 0.031,
+                            "rms": 0.02, "share_in_tolerance": 1.0, "verdict": {"pass": True, "outcome": "pass"}},
+                           {"name": "flange", "area": 9.0, "count": 40, "min": 0.0, "mean": 0.1, "max": 0.2,
+                            "rms": 0.12, "share_in_tolerance": 0.5, "verdict": {"pass": False, "outcome": "fail"}}],
                "alignment": {"mode": "best_fit", "rotation_deg": [1.0, 2.0, 3.0], "translation": [0.5, 0, 0],
                              "transform": [[1, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}
     content = Content(summary=summary, title="t <1>", labels={"part": "P&1"}, generated="now", views=[],
@@ -64,6 +67,9 @@ def test_the_html_shows_regions_and_the_alignment_pose_when_the_summary_has_them
     html = render_html(content, interactive=False)
     assert "input &lt;x&gt; has 3 boundary edges" in html
     assert "<h2>Regions</h2>" in html and "bore &lt;A&gt;" in html and "0.031" in html
+    flange = html[html.index("<td>flange</td>"):]
+    assert flange.index("fail") < flange.index("</tr>")  # each region's own verdict, on its row
+    assert "<h2>Sign-off</h2>" in html and "Signature" in html and "Inspected by" in html
     assert "<h2>Alignment pose</h2>" in html and "+0.500000000" in html
     assert "P&amp;1" in html and "t &lt;1&gt;" in html and "No tolerance band set" in html
     assert "<script" not in html and "<model-viewer" not in html  # the print rendering has no viewer

@@ -21,6 +21,7 @@ VIEWER = Path(__file__).resolve().parents[2] / "web" / "static" / "vendor" / "mo
 SET_FUNCTIONS = (("d1", "min"), ("d2", "p50"), ("d3", "p75"), ("d4", "p90"), ("d5", "max"), ("d6", "mean"))
 # A4 portrait for print; the screen rendering is the same page, centred
 CSS = """
+table.sign-off td { height: 9mm; } table.sign-off td:first-child { width: 45%; }
 @page { size: A4; margin: 14mm 12mm 16mm 12mm;
         @bottom-left { content: string(title); font: 8pt sans-serif; color: #555; }
         @bottom-right { content: "page " counter(page) " of " counter(pages); font: 8pt sans-serif; color: #555; } }
@@ -83,6 +84,7 @@ def render_html(content: Content, interactive: bool) -> str:
         parts.append(_alignment(alignment))
     if content.sections:
         parts.append(_sections(content.sections))
+    parts.append(_sign_off())
     viewer = interactive and content.glb is not None
     script = _viewer_script() if viewer else ""
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
@@ -269,16 +271,27 @@ def _cell(value) -> str:
     return _number(value)
 
 
-def _regions(regions) -> str:
-    items = list(regions.items()) if isinstance(regions, dict) else [(str(i + 1), r) for i, r in enumerate(regions)]
-    keys: list[str] = []
-    for _, r in items:
-        for k in (r if isinstance(r, dict) else {}):
-            if k not in keys:
-                keys.append(k)
-    rows = [[escape(str(name))] + [_cell(r.get(k)) if isinstance(r, dict) else _cell(r) for k in keys]
-            for name, r in items]
-    return '<section class="regions"><h2>Regions</h2>' + _table(rows, ["region"] + keys, cls="numbers") + "</section>"
+REGION_COLUMNS = ("area", "count", "min", "mean", "max", "rms", "share_in_tolerance")
+
+
+def _regions(regions: list[dict]) -> str:
+    """The summary's ``regions`` (``services.stats.region_statistics``): one row per region of the reference."""
+    with_verdict = any("verdict" in r for r in regions)
+    head = ["region", *(k.replace("_", " ") for k in REGION_COLUMNS)] + (["verdict"] if with_verdict else [])
+    rows = []
+    for r in regions:
+        row = [escape(str(r.get("name", "")))] + [_cell(r.get(k)) for k in REGION_COLUMNS]
+        if with_verdict:
+            row.append(escape(str((r.get("verdict") or {}).get("outcome", ""))))
+        rows.append(row)
+    return '<section class="regions"><h2>Regions</h2>' + _table(rows, head, cls="numbers") + "</section>"
+
+
+def _sign_off() -> str:
+    """Blank lines for the person who signs the report off (the PDF is printed and signed by hand)."""
+    rows = [[escape(what), ""] for what in ("Inspected by", "Date", "Disposition (accept / reject / rework)",
+                                            "Signature")]
+    return '<section class="sign-off"><h2>Sign-off</h2>' + _table(rows, cls="sign-off") + "</section>"
 
 
 def _alignment(a: dict) -> str:
