@@ -36,6 +36,27 @@ def _nan_if_empty(keys) -> dict:
     return {key: None for key in keys}
 
 
+FIGURES = ("min", "p50", "p75", "p90", "max", "mean", "rms", "std")
+
+
+def sorted_figures(unsigned: np.ndarray, percentiles) -> dict:
+    """The unsigned figures of a direction from its kept |d| sorted ascending, (N,): ``FIGURES`` and
+    ``percentiles`` ({"p<q>": value}); every one None when N is 0."""
+    if not len(unsigned):
+        return {**_nan_if_empty(FIGURES), "percentiles": {f"p{p:g}": None for p in percentiles}}
+    return {
+        "min": float(unsigned[0]),
+        "p50": _ranked(unsigned, 50),
+        "p75": _ranked(unsigned, 75),
+        "p90": _ranked(unsigned, 90),
+        "max": float(unsigned[-1]),
+        "mean": float(unsigned.mean()),
+        "rms": float(np.sqrt(np.mean(unsigned**2))),
+        "std": float(unsigned.std()),
+        "percentiles": {f"p{p:g}": _ranked(unsigned, p) for p in percentiles},
+    }
+
+
 def histogram(values: np.ndarray, settings: Histogram, *, signed: bool, on_surface: float = 0.0) -> dict:
     """Histogram of ``values`` (already signed or unsigned, as the caller wants them binned).
 
@@ -103,21 +124,7 @@ def direction_statistics(
     unsigned = np.sort(np.abs(kept))
     excluded = {name: int(np.count_nonzero(status == code)) for code, name in STATUS_NAMES.items()}
     stats: dict = {"count": int(len(unsigned)), "total": int(len(distance)), "excluded": excluded}
-    if len(unsigned):
-        stats.update(
-            min=float(unsigned[0]),
-            p50=_ranked(unsigned, 50),
-            p75=_ranked(unsigned, 75),
-            p90=_ranked(unsigned, 90),
-            max=float(unsigned[-1]),
-            mean=float(unsigned.mean()),
-            rms=float(np.sqrt(np.mean(unsigned**2))),
-            std=float(unsigned.std()),
-            percentiles={f"p{p:g}": _ranked(unsigned, p) for p in percentiles},
-        )
-    else:
-        stats.update(_nan_if_empty(("min", "p50", "p75", "p90", "max", "mean", "rms", "std")))
-        stats["percentiles"] = {f"p{p:g}": None for p in percentiles}
+    stats.update(sorted_figures(unsigned, percentiles))
     if signed:
         stats["signed"] = _signed_statistics(kept, on_surface)
     bin_signed = signed if histogram_settings.signed is None else (histogram_settings.signed and signed)

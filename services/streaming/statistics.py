@@ -19,7 +19,7 @@ import numpy as np
 from services.boundaries import bin_index, snap_to_surface
 from services.presets import Histogram, Tolerance
 from services.results import KEPT, STATUS_NAMES
-from services.stats import _ranked, _signed_statistics, outcome, verdict
+from services.stats import _signed_statistics, outcome, sorted_figures, verdict
 
 CHUNK = 1 << 22  # values per step of the chunked passes: 32 MB of float64
 
@@ -40,21 +40,7 @@ def direction_statistics_in_place(distance: np.ndarray, status: np.ndarray, *, s
     np.abs(kept, out=kept)
     kept.sort()
     unsigned = kept
-    if count:
-        stats.update(
-            min=float(unsigned[0]),
-            p50=_ranked(unsigned, 50),
-            p75=_ranked(unsigned, 75),
-            p90=_ranked(unsigned, 90),
-            max=float(unsigned[-1]),
-            mean=float(unsigned.mean()),
-            rms=float(np.sqrt(np.mean(unsigned**2))),
-            std=float(unsigned.std()),
-            percentiles={f"p{p:g}": _ranked(unsigned, p) for p in percentiles},
-        )
-    else:
-        stats.update({key: None for key in ("min", "p50", "p75", "p90", "max", "mean", "rms", "std")})
-        stats["percentiles"] = {f"p{p:g}": None for p in percentiles}
+    stats.update(sorted_figures(unsigned, percentiles))
     if signed_part is not None:
         stats["signed"] = signed_part
     stats["histogram"] = counted if counted is not None else histogram_chunked(
