@@ -52,7 +52,8 @@ class Trend(BaseModel):
 
 @router.get("/trends", response_model=Trend, responses=ERRORS, summary="A label's series as a control chart",
             description="The series over time of your succeeded jobs with a label (`label.<key>=<value>`, e.g. "
-                        "`?label.part=4711&metric=p90`; several must all match), the last `limit` points, oldest "
+                        "`?label.part=4711&metric=p90`; at least one is required, 422 without; several must all "
+                        "match), the last `limit` points, oldest "
                         "first: an individuals control chart (centre line = mean, sigma = mean moving range / "
                         "1.128, limits at 3 sigma), the Western Electric rules violated at each point (`we1`: "
                         "beyond 3 sigma; `we2`: 2 of 3 beyond 2 sigma on one side; `we3`: 4 of 5 beyond 1 sigma "
