@@ -48,7 +48,7 @@ from services.stages import Progress, no_progress
 from services.stats import relative
 from services.streaming.picture import Decimation, NominalColours, export_points, write_nominal_ply
 from services.streaming.statistics import VerdictTally, direction_statistics_in_place
-from services.surface.load import Surface, load_surface
+from services.surface.load import Surface, cloud_report, load_surface
 from services.surface.sampling import Samples, sample_surface
 from services.surface.stream import PointSource
 from services.surface.streamed import declared_points, open_stream
@@ -416,13 +416,7 @@ def _cloud_report(source: PointSource, sha256: str, low: np.ndarray, high: np.nd
     warnings = [] if normals else [
         "streamed: normals not estimated (they need the neighbours over the whole scan); only comparisons that "
         "need none (no cone, the actual -> reference direction) are run"]
-    return {
-        "path": source.path, "format": Path(source.path).suffix.lower().lstrip("."), "sha256": sha256,
-        "bytes": Path(source.path).stat().st_size, "kind": "point_cloud", "vertices": source.count, "faces": 0,
-        "removed": {"degenerate_faces": 0, "duplicate_faces": 0, "unreferenced_vertices": 0, "merged_vertices": 0},
-        "boundary_edges": None, "non_manifold_edges": None, "watertight": None, "consistently_oriented": None,
-        "outward": None, "flipped": False, "volume": None,
-        "bbox": {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))},
-        "area": None, "units": source.units, "normals": "file" if normals else "none", "warnings": warnings,
-        "point_attributes": sorted(attributes), "regions": None,
-    }
+    return {"path": source.path, "format": Path(source.path).suffix.lower().lstrip("."), "sha256": sha256,
+            "bytes": Path(source.path).stat().st_size,
+            **cloud_report(source.count, low, high, source.units, "file" if normals else "none", attributes,
+                           warnings)}

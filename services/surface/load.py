@@ -378,27 +378,25 @@ def _finish_cloud(path: Path, raw: RawSurface, report: dict) -> Surface:
             "normals estimated from the 16 nearest neighbours, oriented consistently and away from the "
             "centroid on average: on a flat or open scan which side is out is a guess"
         )
-    report.update(
-        kind="point_cloud",
-        vertices=len(points),
-        faces=0,
-        removed={"degenerate_faces": 0, "duplicate_faces": 0, "unreferenced_vertices": 0, "merged_vertices": 0},
-        boundary_edges=None,
-        non_manifold_edges=None,
-        watertight=None,
-        consistently_oriented=None,
-        outward=None,
-        flipped=False,
-        volume=None,
-        bbox=_bbox(points),
-        area=None,
-        units=raw.units,
-        normals=source,
-        regions=None,
-        point_attributes=sorted(raw.point_attributes),
-        warnings=messages,
-    )
+    low, high = points.min(axis=0), points.max(axis=0)
+    report.update(cloud_report(len(points), low, high, raw.units, source, raw.point_attributes, messages))
     return Surface(str(path), points, None, normals, report, point_attributes=raw.point_attributes)
+
+
+def cloud_report(count: int, low: np.ndarray, high: np.ndarray, units: str | None, normals: str,
+                 attributes, warnings: list[str]) -> dict:
+    """The checks of a point cloud's report (``load_surface``'s, and a streamed scan's, which never holds
+    the points): ``count`` points within the box (3,) ``low`` .. ``high``; ``normals`` "file" | "estimated" |
+    "none"; ``attributes`` the names of its per-point attributes."""
+    return {
+        "kind": "point_cloud", "vertices": count, "faces": 0,
+        "removed": {"degenerate_faces": 0, "duplicate_faces": 0, "unreferenced_vertices": 0, "merged_vertices": 0},
+        "boundary_edges": None, "non_manifold_edges": None, "watertight": None, "consistently_oriented": None,
+        "outward": None, "flipped": False, "volume": None,
+        "bbox": {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))},
+        "area": None, "units": units, "normals": normals, "regions": None,
+        "point_attributes": sorted(attributes), "warnings": warnings,
+    }
 
 
 def _bbox(points: np.ndarray) -> dict:
