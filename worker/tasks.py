@@ -117,6 +117,7 @@ def register(app: Celery) -> None:
     def open_clients(**kwargs: object) -> None:
         # in each pool child before its first task: a storage client takes a while to make, and a job's
         # time limit should not be spent on it
+        app.abstand.forget_inherited()
         try:
             app.abstand.store, app.abstand.live  # noqa: B018 - made on first use
         except Exception:  # noqa: BLE001 - the first job meets the same error, and reports it
@@ -235,9 +236,19 @@ def _on_hard_time_limit(sender: Task | None = None, task_id: str | None = None,
     runtime = sender.app.abstand
     job = args[0] if args else None
     if job:
+        # billiard calls this on its one timeout thread *before* it kills the child: the store and Redis
+        # writes go to a thread of their own, so the child dies at its hard limit whatever they take.
+        threading.Thread(target=_fail_past_hard_limit, args=(runtime, job), daemon=True,
+                         name=f"hard-limit-{job['id']}").start()
+
+
+def _fail_past_hard_limit(runtime: Runtime, job: dict) -> None:
+    try:
         fail(runtime, job, "time-limit",
              f"the job ran past its hard time limit of {runtime.settings.hard_time_limit} s and was killed")
         quietly(runtime.live.mark_running, job["id"], False)
+    except Exception:  # noqa: BLE001 - the watchdog ends the job when its lease lapses
+        log.exception("job %s: could not record its hard time limit", job["id"])
 
 
 def _start_watchdog(sender: Consumer, **kwargs: object) -> None:

@@ -43,6 +43,20 @@ class Runtime:
 
         return open_index(self.settings.database_url or default_url(self.settings.storage_url))
 
+    def forget_inherited(self) -> None:
+        """Drop the clients a forked child inherited from its parent, so it makes its own on first use.
+
+        A pool child forked after its parent's watchdog opened the store and the index would otherwise
+        share the parent's sockets (two processes reading one HTTP keep-alive connection take each other's
+        answers) and its SQLite connections (SQLite forbids using a connection across fork). The parent's
+        connections are left open for the parent: ``dispose(close=False)`` only forgets them here.
+        """
+        index = self.__dict__.pop("index", None)
+        if index is not None:
+            index.engine.dispose(close=False)
+        for name in ("store", "live"):
+            self.__dict__.pop(name, None)
+
     @property
     def producer(self) -> Producer:
         if self._producer is None:

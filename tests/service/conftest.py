@@ -131,11 +131,23 @@ def queue_client(queue_api):
         yield c
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A failed test's report ends with the last lines of the logs of the workers it started: their
+    temporary folder may be gone by the time anyone looks."""
+    report = yield
+    if report.when == "call" and report.failed:
+        for proc in getattr(item, "abstand_workers", ()):
+            report.sections.append((f"worker {proc.name}: the end of its log", proc.tail(60)))
+    return report
+
+
 @pytest.fixture()
-def workers(queue_env, stack_dir):
+def workers(request, queue_env, stack_dir):
     """Start workers by name on the module's own queue (its ``queue_env`` fixture), one pool child each, with
-    optional environment overrides; every one is stopped after the test."""
-    started = []
+    optional environment overrides; every one is stopped after the test (a failed test's report ends with
+    the last lines of their logs: pytest_runtest_makereport)."""
+    started = request.node.abstand_workers = []
 
     def start(name, **env_overrides):
         proc = worker_process(name, dict(queue_env, **env_overrides), stack_dir, concurrency=1).start()

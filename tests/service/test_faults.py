@@ -129,6 +129,22 @@ def test_a_job_over_its_time_limit_fails_with_the_reason(queue_client, workers, 
     assert "1 s" in final["error"]["detail"]
 
 
+def test_a_job_that_cannot_answer_its_soft_limit_is_killed_at_the_hard_limit_and_fails_with_the_reason(
+        queue_client, workers, live, stored_meshes):
+    workers("w-frozen", ABSTAND_SOFT_TIME_LIMIT="2", ABSTAND_HARD_TIME_LIMIT="4")
+    job_id = submit_long(queue_client, stored_meshes)
+    child = pid_of(wait_running(live, job_id))
+    os.kill(child, signal.SIGSTOP)  # a child hung in a library: no signal handler of its runs any more
+    frozen = time.monotonic()
+    final = wait_job(queue_client, job_id, timeout=30)[-1]
+    assert final["state"] == "failed"
+    assert final["error"]["type"] == "time-limit", final["error"]
+    assert "hard time limit of 4 s" in final["error"]["detail"]
+    assert time.monotonic() - frozen < 15
+    wait_for(lambda: not os.path.exists(f"/proc/{child}") or "Z" in open(f"/proc/{child}/stat").read().split()[2],
+             10, "the frozen child killed")
+
+
 def test_the_time_limit_is_recognised_when_a_library_turns_it_into_its_own_error():
     from celery.exceptions import SoftTimeLimitExceeded
 
