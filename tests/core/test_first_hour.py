@@ -446,9 +446,9 @@ def test_a_first_run_compiles_before_its_first_stage_a_later_one_while_loading(t
     from services.presets import resolve
 
     events = []
-    warm_up = services.pipeline._warm_up
-    monkeypatch.setattr(services.pipeline, "kernels_compiled", lambda: cached)
-    monkeypatch.setattr(services.pipeline, "_warm_up", lambda preset: events.append("compile") or warm_up(preset))
+    warm_up = services.pipeline.run._warm_up  # replaced where run_comparison looks them up
+    monkeypatch.setattr(services.pipeline.run, "kernels_compiled", lambda: cached)
+    monkeypatch.setattr(services.pipeline.run, "_warm_up", lambda preset: events.append("compile") or warm_up(preset))
     nominal = _box(tmp_path / "nominal.obj", 1.0)
     summary = services.pipeline.run_comparison(
         nominal, nominal, resolve("asymmetric", {"sampling": {"count": 500}, "export": {"formats": []}}),

@@ -100,7 +100,7 @@ def test_a_density_that_resolves_to_too_many_samples_is_refused_as_a_preset_erro
     def no_sampling(*args, **kwargs):
         raise AssertionError("sampled although the count is over the limit")
 
-    monkeypatch.setattr(pipeline, "sample_surface", no_sampling)
+    monkeypatch.setattr(pipeline.inputs, "sample_surface", no_sampling)  # where prepare looks it up
     preset = presets.resolve("asymmetric", {"sampling": {"count": None, "density": 1e9}})
     with pytest.raises(OverLimit) as caught:  # a PresetError: the worker fails it as invalid-preset
         pipeline.prepare(*cube_pair, preset, limits=Limits())
