@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
-from services.streaming.run import compare, run_streamed, wants_streaming
+from services.streaming.policy import wants_streaming
+from services.streaming.run import compare, run_streamed
 
 __all__ = ["compare", "run_streamed", "wants_streaming"]

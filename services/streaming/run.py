@@ -47,23 +47,13 @@ from services.results import KEPT
 from services.stages import Progress, no_progress
 from services.stats import relative
 from services.streaming.picture import Decimation, NominalColours, export_points, write_nominal_ply
+from services.streaming.policy import NAME, reference_refusal, refusal, wants_streaming
 from services.streaming.statistics import VerdictTally, direction_statistics_in_place
 from services.surface.load import Surface, cloud_report, load_surface
 from services.surface.sampling import Samples, sample_surface
 from services.surface.stream import PointSource
-from services.surface.streamed import declared_points, open_stream
+from services.surface.streamed import open_stream
 from services.surface.units import convert_units
-
-NAME = "actual_to_reference"
-
-
-def wants_streaming(actual: str | Path, preset: Preset) -> bool:
-    """Whether ``actual`` is streamed: a point cloud a source reads in chunks, of more than
-    ``streaming.threshold`` points (any size with ``streaming.enabled`` true; never with false)."""
-    if preset.streaming.enabled is False:
-        return False
-    count = declared_points(actual)
-    return count is not None and (bool(preset.streaming.enabled) or count > preset.streaming.threshold)
 
 
 def compare(reference: str | Path, actual: str | Path, preset: Preset, out_dir: str | Path,
@@ -73,32 +63,6 @@ def compare(reference: str | Path, actual: str | Path, preset: Preset, out_dir: 
         return run_streamed(reference, actual, preset, out_dir, progress, caches=options.get("caches"),
                             max_bytes=options.get("max_bytes"), on_artifact=options.get("on_artifact"))
     return run_comparison(reference, actual, preset, out_dir, progress, **options)
-
-
-def refusal(preset: Preset, points: int) -> str | None:
-    """Why ``preset`` cannot be run exactly on a streamed scan of ``points`` points (None: it can)."""
-    if preset.directions != NAME:
-        return (f"directions={preset.directions}: the reference->actual distances need an index over all "
-                f"{points:,} points of the streamed scan, which is not built in bounded memory; measure "
-                "directions=actual_to_reference, or set streaming.enabled=false to read the scan whole")
-    if preset.distance.cone_angle is not None:
-        return ("distance.cone_angle: the cone needs the scan's normals, estimated from neighbours over the "
-                "whole scan; a streamed scan has none (set streaming.enabled=false to read it whole)")
-    if preset.alignment.mode != "none":
-        return (f"alignment.mode={preset.alignment.mode}: the fit needs the whole scan; align it first, or set "
-                "streaming.enabled=false to read it whole")
-    return None
-
-
-def reference_refusal(preset: Preset, reference: Surface) -> str | None:
-    """Why a streamed run against this loaded ``reference`` would not be exact (None: it would)."""
-    if reference.report.get("cad"):
-        return ("a CAD nominal's tessellation deflection widens the verdict and its bounds, which the streamed "
-                "run does not do yet: set streaming.enabled=false to read the scan whole")
-    if preset.regions and reference.regions is not None:
-        return ("the reference defines regions, whose figures the streamed run does not compute yet: set "
-                "regions=false, or streaming.enabled=false to read the scan whole")
-    return None
 
 
 def _units(reference: Surface, source: PointSource, preset: Preset, corners: np.ndarray) -> tuple[float, dict, list]:
