@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from services.errors import MeshError
-from services.surface.formats import _PLY_END, _PLY_ORDER, _ply_header
+from services.surface.formats import _PLY_END, _PLY_ORDER, _ply_header, npy_header
 from services.surface.stream import PointChunk, PointSource
 
 HEADER_BYTES = 1 << 20  # a PLY header longer than this (comments) is not a point cloud's
@@ -76,23 +76,7 @@ class NpySource:
     def __init__(self, path: str | Path):
         self.path, self.units = str(path), None
         with open(path, "rb") as f:
-            if f.read(6) != b"\x93NUMPY":
-                raise MeshError(self.path, "not an NPY file (it does not start with the NPY magic bytes)")
-            f.seek(0)
-            try:
-                version = np.lib.format.read_magic(f)
-                shape, fortran, dtype = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                                         else np.lib.format.read_array_header_2_0)(f)
-            except Exception as exc:  # noqa: BLE001 - numpy's header parser raises several kinds
-                raise MeshError(self.path, f"the NPY header is damaged ({str(exc).strip()[:120]})") from None
-            offset = f.tell()
-        size = Path(path).stat().st_size
-        expected = offset + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-        if expected != size:
-            raise MeshError(self.path, f"the NPY header declares shape {tuple(shape)} ({expected:,} bytes with the "
-                                       f"header) but the file has {size:,} bytes (truncated, or bytes after it)")
-        if dtype.hasobject or dtype.kind not in "fiu":
-            raise MeshError(self.path, f"the array has dtype {dtype}, expected numbers")
+            shape, fortran, dtype, offset = npy_header(self.path, f, Path(path).stat().st_size)
         if len(shape) != 2 or shape[1] not in (3, 6) or fortran:
             raise MeshError(self.path, f"the array has shape {tuple(shape)}{' (Fortran order)' if fortran else ''}, "
                                        "expected (N, 3) or (N, 6) in C order")
