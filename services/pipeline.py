@@ -455,8 +455,10 @@ def warm_up_kernels(*, signed: bool = True, pictures: bool = True) -> None:
     the preview's rasteriser. A worker calls it with every part before it forks its pool children."""
     from services.alignment.kernels import warm_up as warm_up_alignment
     from services.certify import warm_up as warm_up_certify
+    from services.surface.repair_kernels import warm_up as warm_up_repair
     from services.surface.sampling import warm_up as warm_up_sampling
 
+    warm_up_repair()
     warm_up()
     warm_up_alignment()
     warm_up_sampling()

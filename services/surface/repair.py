@@ -1,12 +1,15 @@
 """Mesh repairs that change no geometry, and the checks the loader reports: pure functions on arrays.
 
-Vertex merging (exact duplicates, found by hashing rows), unreferenced vertices, degenerate and duplicate
-faces; topology (boundary and non-manifold edges, orientation) and signed volume.
+Vertex merging (exact duplicates, found by a hash table over rows), unreferenced vertices, degenerate and
+duplicate faces; topology (boundary and non-manifold edges, orientation) and signed volume. The passes over
+every vertex, face and edge are compiled (``services.surface.repair_kernels``).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from services.surface.repair_kernels import degenerate_faces, duplicate_faces, edge_counts, first_rows
 
 # |cross product| below this share of the longest edge squared is zero area up to float64 rounding.
 DEGENERATE_RATIO = 64 * np.finfo(np.float64).eps
@@ -44,16 +47,14 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     merged = len(vertices) - len(first)
     if merged:  # each merged vertex keeps the place where it first appeared
         vertices, faces = vertices[first], group[faces]
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    cross = np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
-    longest = np.max([np.einsum("ij,ij->i", e, e) for e in (v1 - v0, v2 - v1, v0 - v2)], axis=0)
-    degenerate = repeated | (cross <= DEGENERATE_RATIO * longest)
-    faces = faces[~degenerate]
+    degenerate = degenerate_faces(_for_kernel(vertices, np.float64), _for_kernel(faces, np.int64), DEGENERATE_RATIO)
     kept = np.flatnonzero(~degenerate)
-    first, _ = first_occurrences(np.sort(faces, axis=1))
-    duplicate = len(faces) - len(first)
-    faces, kept = faces[first], kept[first]
+    if len(kept) < len(faces):
+        faces = faces[kept]
+    repeat = duplicate_faces(faces, len(vertices))  # the first of equal faces is kept
+    duplicate = int(repeat.sum())
+    if duplicate:
+        faces, kept = faces[~repeat], kept[~repeat]
     vertices, faces, orphaned = _drop_unused(vertices, faces)
     removed = {
         "degenerate_faces": int(degenerate.sum()),
@@ -65,55 +66,30 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
 
 
 def first_occurrences(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Group identical rows, exactly, keeping the order of first appearance.
-
-    ``np.unique(axis=0)`` sorts rows field by field (12 s for 6M float rows); this sorts a 64-bit hash of
-    each row's bytes instead (0.5 s) and checks every group row by row, falling back to ``np.unique`` in
-    the (never yet seen) case of a hash collision.
+    """Group identical rows, exactly (bit for bit), keeping the order of first appearance.
 
     Parameters
     ----------
-    rows : (N, 3) array of an 8-byte dtype (float64 without NaN, or int64)
+    rows : (N, 3) array of an 8-byte dtype (float64 or int64)
 
     Returns
     -------
     first : (U,) int64, ascending: the index of each distinct row's first appearance
     group : (N,) int64: for each row, the position in ``first`` of its distinct row
     """
-    rows = np.ascontiguousarray(rows)
-    if len(rows) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    bits = rows.view(np.uint64).reshape(len(rows), 3)
-    digest = np.zeros(len(rows), dtype=np.uint64)
-    for column in range(3):
-        digest = _mix(digest ^ bits[:, column])
-    order = np.argsort(digest, kind="stable")  # stable: within a group, the first appearance comes first
-    digest, sorted_bits = digest[order], bits[order]
-    same_hash = digest[1:] == digest[:-1]
-    same_row = np.all(sorted_bits[1:] == sorted_bits[:-1], axis=1)
-    del sorted_bits
-    if np.any(same_hash & ~same_row):  # a collision: be exact the slow way
-        _, start, inverse = np.unique(bits, axis=0, return_index=True, return_inverse=True)
-        rank = np.empty(len(start), dtype=np.int64)
-        rank[np.argsort(start)] = np.arange(len(start))
-        return np.sort(start), rank[inverse.reshape(-1)]
-    starts = np.concatenate([[True], ~same_row])
-    run = np.cumsum(starts) - 1  # run number of each sorted row
-    first_sorted = order[starts]  # first appearance of each run, runs in hash order
-    rank = np.empty(len(first_sorted), dtype=np.int64)
-    by_appearance = np.argsort(first_sorted)
-    rank[by_appearance] = np.arange(len(first_sorted))
-    group = np.empty(len(rows), dtype=np.int64)
-    group[order] = rank[run]
-    return first_sorted[by_appearance], group
+    rows = _for_kernel(rows, None)
+    if rows.dtype.itemsize != 8 or rows.ndim != 2 or rows.shape[1] != 3:
+        raise ValueError(f"expected (N, 3) rows of an 8-byte dtype, got {rows.shape} {rows.dtype}")
+    if len(rows) >= 2**32 - 1:  # the hash table holds 32-bit group ids
+        raise ValueError(f"{len(rows):,} rows are too many to group")
+    return first_rows(rows.view(np.uint64))
 
 
-def _mix(x: np.ndarray) -> np.ndarray:
-    """The splitmix64 finaliser: a bijection of uint64 that spreads every input bit over the output."""
-    with np.errstate(over="ignore"):
-        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
+def _for_kernel(a: np.ndarray, dtype) -> np.ndarray:
+    """``a`` as the kernels' one array type: C-contiguous and writeable (numba compiles read-only arrays and
+    other layouts apart, each a compilation of seconds at first use)."""
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
 
 
 def _drop_unused(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -134,24 +110,13 @@ def mesh_topology(faces: np.ndarray) -> dict:
         boundary_edges (edges of one face), non_manifold_edges (edges of three or more faces), watertight
         (neither), consistently_oriented (every edge of exactly two faces is traversed once each way).
     """
-    n = int(faces.max()) + 1
-    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    a, b = directed[:, 0], directed[:, 1]
-    # plain sorts of int64 keys, no argsort: this runs on every load of meshes with millions of faces
-    undirected = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
-    starts = np.flatnonzero(np.concatenate([[True], undirected[1:] != undirected[:-1]]))
-    keys, counts = undirected[starts], np.diff(np.append(starts, len(undirected)))
-    # an edge of two faces is inconsistently wound exactly when both traverse it the same way,
-    # i.e. when its directed key appears twice
-    forward = np.sort(a * n + b)
-    twice = forward[1:][forward[1:] == forward[:-1]]
-    twice_key = np.minimum(twice // n, twice % n) * n + np.maximum(twice // n, twice % n)
-    boundary, non_manifold = int(np.sum(counts == 1)), int(np.sum(counts > 2))
+    faces = _for_kernel(faces, np.int64)
+    boundary, non_manifold, inconsistent = edge_counts(faces, int(faces.max()) + 1)
     return {
         "boundary_edges": boundary,
         "non_manifold_edges": non_manifold,
         "watertight": boundary == 0 and non_manifold == 0,
-        "consistently_oriented": not bool(np.any(counts[np.searchsorted(keys, twice_key)] == 2)),
+        "consistently_oriented": inconsistent == 0,
     }
 
 
