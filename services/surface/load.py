@@ -284,6 +284,8 @@ def _check_elements(path: Path, raw: RawSurface, max_elements: int | None) -> No
 
 
 def _check_finite(path: Path, array: np.ndarray, what: str) -> None:
+    if np.isfinite(array).all():  # the usual case: one flat pass, the rows counted only when refused
+        return
     bad = int(np.count_nonzero(~np.isfinite(array).all(axis=1)))
     if bad:
         raise MeshError(path, f"{bad:,} of {len(array):,} {what} have NaN or infinite coordinates")

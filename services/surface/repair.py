@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.surface.repair_kernels import degenerate_faces, duplicate_faces, edge_counts, first_rows
+from services.surface.repair_kernels import triangle_areas as _triangle_areas
 
 # |cross product| below this share of the longest edge squared is zero area up to float64 rounding.
 DEGENERATE_RATIO = 64 * np.finfo(np.float64).eps
@@ -17,8 +18,7 @@ DEGENERATE_RATIO = 64 * np.finfo(np.float64).eps
 
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) float64 areas of the triangles ``vertices[faces]``."""
-    v0 = vertices[faces[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0), axis=1)
+    return _triangle_areas(_for_kernel(vertices, np.float64), _for_kernel(faces, np.int64))
 
 
 def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:

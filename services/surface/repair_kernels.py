@@ -6,6 +6,8 @@
 - :func:`degenerate_faces`: a repeated corner, or zero area up to float64 rounding, with exactly numpy's
   arithmetic (``np.cross``, ``np.linalg.norm``, ``einsum`` of the edges: the same operations in the same
   order, no fused multiply-add), so a face on the threshold falls on the same side as before.
+- :func:`triangle_areas`: each face's area, numpy's arithmetic as above (the summed area the loader
+  reports, the sampler's weights).
 - :func:`edge_counts`: boundary, non-manifold and inconsistently wound edges, the edges bucketed by their
   lower vertex (a counting sort) and each bucket sorted on its own (a few entries each).
 
@@ -105,6 +107,23 @@ def degenerate_faces(vertices, faces, ratio):
             continue
         longest = max(l0, max(l1, l2))
         out[f] = cross <= ratio * longest
+    return out
+
+
+@njit(cache=True)
+def triangle_areas(vertices, faces):
+    """(F,) float64 areas, numpy's ``0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)`` operation
+    for operation (the same cross product as :func:`degenerate_faces`)."""
+    m = faces.shape[0]
+    out = np.empty(m, dtype=np.float64)
+    for f in range(m):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1], vertices[b, 2] - vertices[a, 2]
+        wx, wy, wz = vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1], vertices[c, 2] - vertices[a, 2]
+        cx = uy * wz - uz * wy
+        cy = uz * wx - ux * wz
+        cz = ux * wy - uy * wx
+        out[f] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
     return out
 
 
@@ -224,4 +243,5 @@ def warm_up() -> None:
     first_rows(vertices.view(np.uint64))
     duplicate_faces(faces, 4)
     degenerate_faces(vertices, faces, 1e-14)
+    triangle_areas(vertices, faces)
     edge_counts(faces, 4)

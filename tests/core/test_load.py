@@ -343,10 +343,8 @@ def test_topology_checks_agree_with_trimesh_on_the_shared_meshes(meshes_dir):
         assert surface.report["watertight"] == mesh.is_watertight, name
 
 
-def test_a_hash_collision_while_merging_still_groups_exactly(monkeypatch, write_obj, cube):
-    from services.surface import repair
-
-    monkeypatch.setattr(repair, "_mix", lambda x: np.zeros_like(x))  # every row collides
+def test_doubled_corners_merge_and_reversed_copies_drop_as_duplicates(write_obj, cube):
+    # (rows whose hashes collide: tests/core/test_repair_kernels.py)
     vertices, faces = cube
     doubled = np.vstack([vertices, vertices])  # each corner twice: faces 0-11 use the first, 12-23 the copy
     surface = load_surface(write_obj("twice.obj", doubled, np.vstack([faces, faces[:, ::-1] + 8])))

@@ -227,12 +227,37 @@ def test_first_occurrences_of_integer_and_float_rows_with_many_repeats():
     np.testing.assert_array_equal(repair.first_occurrences(frozen)[1], ref_first_occurrences(frozen)[1])
 
 
+def splitmix(x):
+    """The kernels' row hash step (splitmix64's finaliser), in numpy."""
+    with np.errstate(over="ignore"):
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def test_rows_whose_hashes_collide_exactly_are_still_told_apart():
+    # the kernel hashes a row as mix(mix(mix(b0) ^ b1) ^ b2): choosing each row's last word makes every
+    # row's 64-bit hash the same, so only the comparison of the rows themselves can group them
+    rng = np.random.default_rng(6)
+    heads = rng.integers(0, 2**62, size=(300, 2)).astype(np.uint64)
+    inner = splitmix(splitmix(heads[:, 0]) ^ heads[:, 1])
+    target = np.uint64(0x0123456789ABCDEF)
+    last = inner ^ target  # then inner ^ last == target for every row: one hash for all
+    rows = np.column_stack([heads, last])
+    hashes = splitmix(splitmix(splitmix(rows[:, 0]) ^ rows[:, 1]) ^ rows[:, 2])
+    assert len(np.unique(hashes)) == 1 and len(np.unique(rows, axis=0)) == 300
+    repeated = rows[rng.integers(0, 300, size=900)]  # each distinct row several times, shuffled
+    got, expected = repair.first_occurrences(repeated.view(np.int64)), ref_first_occurrences(repeated.view(np.int64))
+    np.testing.assert_array_equal(got[0], expected[0])
+    np.testing.assert_array_equal(got[1], expected[1])
+
+
 # ------------------------------------------------------------------------------------------ compilation
 
 
 def test_kernels_are_cached_and_warm_up_compiles_the_types_loading_uses(tmp_path):
     kernels = [repair_kernels.first_rows, repair_kernels.degenerate_faces, repair_kernels.duplicate_faces,
-               repair_kernels.edge_counts]
+               repair_kernels.edge_counts, repair_kernels.triangle_areas]
     assert all(k._cache.__class__.__name__ != "NullCache" for k in kernels)  # njit(cache=True)
     repair_kernels.warm_up()
     compiled = [len(k.signatures) for k in kernels]
@@ -241,3 +266,14 @@ def test_kernels_are_cached_and_warm_up_compiles_the_types_loading_uses(tmp_path
     surface = load_surface(path)
     assert surface.report["removed"]["merged_vertices"] == 1 and surface.report["removed"]["duplicate_faces"] == 1
     assert [len(k.signatures) for k in kernels] == compiled  # nothing compiled beyond the warm-up's types
+
+
+def test_triangle_areas_bit_for_bit_as_numpy(shared):
+    rng = np.random.default_rng(5)
+    cases = [(v, f) for _, v, f in shared]
+    cases.append((rng.normal(size=(3000, 3)) * 10.0 ** rng.integers(-8, 9, size=(3000, 1)),
+                  rng.integers(0, 3000, size=(20_000, 3))))
+    for vertices, faces in cases:
+        v0 = vertices[faces[:, 0]]
+        expected = 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0), axis=1)
+        np.testing.assert_array_equal(repair.triangle_areas(vertices, faces).view(np.uint64), expected.view(np.uint64))

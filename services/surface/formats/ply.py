@@ -232,7 +232,8 @@ def _ply_binary_element(path: Path, data: bytes, position: int, element: _PlyEle
         if prop.count_type is None:
             out[prop.name] = np.concatenate([t[prop.name] for t in pieces])
         else:
-            out[prop.name] = _PlyList(np.concatenate([t[prop.name].reshape(-1) for t in pieces]),
+            items = [t[prop.name].reshape(-1) for t in pieces]  # (a copy each: the rows interleave the values)
+            out[prop.name] = _PlyList(np.concatenate(items) if len(items) > 1 else items[0],
                                       np.concatenate([np.full(len(t), t[prop.name].shape[1]) for t in pieces]))
     if done < n:
         rest, p = _ply_binary_rows_one_by_one(path, data, p, n - done, element, order, elements)
@@ -338,7 +339,7 @@ def _ply_surface(path: Path, elements: list[_PlyElement], values: dict[str, dict
         if isinstance(region, np.ndarray) and region.dtype.kind in "iu":
             regions.append(np.repeat(region.astype(np.int64), polygons.lengths - 2))
     if faces:
-        raw = RawSurface(vertices, np.concatenate(faces))
+        raw = RawSurface(vertices, np.concatenate(faces) if len(faces) > 1 else faces[0])
         if regions:
             raw.regions, raw.region_names = _ply_regions(regions[0], sum(len(f) for f in faces))
         return raw
