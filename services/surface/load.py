@@ -32,7 +32,7 @@ from services.surface.cad import CAD_FORMATS, Tessellation
 from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface
 from services.surface.normals import estimate_normals
 from services.surface.readers import read_surface
-from services.surface.repair import clean_mesh, mesh_topology, signed_volume, triangle_areas
+from services.surface.repair import bounds, clean_mesh, mesh_topology, signed_volume, triangle_areas
 
 
 @dataclass
@@ -402,5 +402,5 @@ def cloud_report(count: int, low: np.ndarray, high: np.ndarray, units: str | Non
 
 
 def _bbox(points: np.ndarray) -> dict:
-    low, high = points.min(axis=0), points.max(axis=0)
+    low, high = bounds(points)
     return {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.surface.repair_kernels import bounds as _bounds
 from services.surface.repair_kernels import degenerate_faces, duplicate_faces, edge_counts, first_rows
 from services.surface.repair_kernels import triangle_areas as _triangle_areas
 
@@ -19,6 +20,14 @@ DEGENERATE_RATIO = 64 * np.finfo(np.float64).eps
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) float64 areas of the triangles ``vertices[faces]``."""
     return _triangle_areas(_for_kernel(vertices, np.float64), _for_kernel(faces, np.int64))
+
+
+def bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) float64 least and (3,) greatest coordinates of ``points`` ((N, 3), N >= 1, finite): the values of
+    ``points.min(axis=0)`` and ``points.max(axis=0)`` (a zero bound may come out as 0.0 where numpy gives -0.0)."""
+    if len(points) == 0:
+        raise ValueError("the bounds of no points")
+    return _bounds(_for_kernel(points, np.float64))
 
 
 def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:

@@ -8,6 +8,7 @@
   order, no fused multiply-add), so a face on the threshold falls on the same side as before.
 - :func:`triangle_areas`: each face's area, numpy's arithmetic as above (the summed area the loader
   reports, the sampler's weights).
+- :func:`bounds`: the bounding box in one pass (numpy's reductions over an (N, 3) array's columns stride).
 - :func:`edge_counts`: boundary, non-manifold and inconsistently wound edges, the edges bucketed by their
   lower vertex (a counting sort) and each bucket sorted on its own (a few entries each).
 
@@ -236,6 +237,20 @@ def duplicate_faces(faces, n):
     return out
 
 
+@njit(cache=True)
+def bounds(points):
+    """Per column the least and the greatest value of ``points`` ((N, 3) float64, N >= 1, no NaN)."""
+    low, high = points[0].copy(), points[0].copy()
+    for i in range(points.shape[0]):
+        for k in range(3):
+            x = points[i, k]
+            if x < low[k]:
+                low[k] = x
+            if x > high[k]:
+                high[k] = x
+    return low, high
+
+
 def warm_up() -> None:
     """Compile the kernels (or load them from numba's cache) with the types the loader calls them with."""
     vertices = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0]])
@@ -244,4 +259,5 @@ def warm_up() -> None:
     duplicate_faces(faces, 4)
     degenerate_faces(vertices, faces, 1e-14)
     triangle_areas(vertices, faces)
+    bounds(vertices)
     edge_counts(faces, 4)

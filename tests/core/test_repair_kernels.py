@@ -257,7 +257,7 @@ def test_rows_whose_hashes_collide_exactly_are_still_told_apart():
 
 def test_kernels_are_cached_and_warm_up_compiles_the_types_loading_uses(tmp_path):
     kernels = [repair_kernels.first_rows, repair_kernels.degenerate_faces, repair_kernels.duplicate_faces,
-               repair_kernels.edge_counts, repair_kernels.triangle_areas]
+               repair_kernels.edge_counts, repair_kernels.triangle_areas, repair_kernels.bounds]
     assert all(k._cache.__class__.__name__ != "NullCache" for k in kernels)  # njit(cache=True)
     repair_kernels.warm_up()
     compiled = [len(k.signatures) for k in kernels]
@@ -277,3 +277,11 @@ def test_triangle_areas_bit_for_bit_as_numpy(shared):
         v0 = vertices[faces[:, 0]]
         expected = 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0), axis=1)
         np.testing.assert_array_equal(repair.triangle_areas(vertices, faces).view(np.uint64), expected.view(np.uint64))
+
+
+def test_bounds_are_numpys_min_and_max(shared):
+    rng = np.random.default_rng(7)
+    signed_zeros = np.array([[0.0, -0.0, 1], [-0.0, 0.0, -1], [0.0, 0.0, -0.0]])
+    for points in [v for _, v, _ in shared] + [rng.normal(size=(5000, 3)) * 1e300, signed_zeros, np.ones((1, 3))]:
+        low, high = repair.bounds(points)
+        assert low.tolist() == points.min(axis=0).tolist() and high.tolist() == points.max(axis=0).tolist()
