@@ -8,6 +8,7 @@ repair it does, no cache), ``open3d.io.read_triangle_mesh``, ``trimesh.load(path
 (trimesh's default processing: it merges duplicate vertices, as Abstand's STL reader does). Medians, s.
 
     PYTHONPATH=$PWD python bench/bench_loading.py --repeats 3
+    PYTHONPATH=$PWD python bench/bench_loading.py --repeats 5 --meshes "height field" --formats ply,stl
 """
 
 from __future__ import annotations
@@ -41,15 +42,19 @@ def height_field(n: int = 895):
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
-def write_inputs(folder: Path) -> list[tuple[str, int, dict[str, Path]]]:
+def write_inputs(folder: Path, only: str | None = None,
+                 formats: tuple[str, ...] = FORMATS) -> list[tuple[str, int, dict[str, Path]]]:
+    """Every mesh (or those whose name holds ``only``) written in each of ``formats``."""
     import trimesh
 
-    meshes = [(p.stem, trimesh.load(p, force="mesh", process=False)) for p in sorted(MESHES.glob("*.obj"))]
-    meshes.append(("height field 1.6M", height_field()))
+    meshes = [(p.stem, lambda p=p: trimesh.load(p, force="mesh", process=False)) for p in sorted(MESHES.glob("*.obj"))]
+    meshes.append(("height field 1.6M", height_field))
     out = []
-    for name, mesh in meshes:
-        paths = {}
-        for fmt in FORMATS:
+    for name, make in meshes:
+        if only is not None and only not in name:
+            continue
+        mesh, paths = make(), {}
+        for fmt in formats:
             path = folder / f"{name.replace(' ', '_')}.{fmt}"
             if fmt == "obj":
                 mesh.export(path, file_type="obj", include_normals=False, include_texture=False)
@@ -75,12 +80,15 @@ def readers():
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--meshes", help="only the meshes whose name holds this text (e.g. 'height field')")
+    parser.add_argument("--formats", default=",".join(FORMATS), help="comma-separated, of " + ", ".join(FORMATS))
     args = parser.parse_args(argv)
     funcs = readers()
     with tempfile.TemporaryDirectory(prefix="abstand-bench-loading-") as tmp:
-        inputs = write_inputs(Path(tmp))
+        inputs = write_inputs(Path(tmp), args.meshes, tuple(args.formats.split(",")))
+        print(f"load average at the start {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         for fn in funcs.values():  # untimed: imports and first-call costs
-            fn(inputs[0][2]["obj"])
+            fn(next(iter(inputs[0][2].values())))
         times: dict[tuple[str, str, str], list[float]] = {}
         names = list(funcs)
         for r in range(args.repeats):
@@ -91,7 +99,7 @@ def main(argv=None) -> int:
                         clock = time.perf_counter()
                         funcs[reader](path)
                         times.setdefault((name, fmt, reader), []).append(time.perf_counter() - clock)
-        print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; medians of {args.repeats}\n")
+        print(f"load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}; medians of {args.repeats}\n")
         print("| mesh | faces | format | MB | abstand s | open3d s | trimesh s | abstand / open3d | abstand / trimesh |")
         print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
         for name, faces, paths in inputs:
