@@ -410,11 +410,12 @@ from numba.core.registry import CPUDispatcher
 from services import certify
 from services.distance import bvh, exact, intersections, morton, pseudonormals, triangle
 from services.picture import raster
-from services.surface import normals, sampling
+from services.surface import normals, repair_kernels, sampling
 from services.pipeline import run_comparison, warm_up_kernels
 from services.presets import resolve
 
-modules = (bvh, certify, exact, intersections, morton, normals, pseudonormals, raster, sampling, triangle)
+modules = (bvh, certify, exact, intersections, morton, normals, pseudonormals, raster, repair_kernels, sampling,
+           triangle)
 
 def compiled():
     return {(m.__name__, name, str(sig)) for m in modules for name, k in vars(m).items()
