@@ -32,7 +32,7 @@ from services.surface.cad import CAD_FORMATS, Tessellation
 from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface
 from services.surface.normals import estimate_normals
 from services.surface.readers import read_surface
-from services.surface.repair import clean_mesh, mesh_topology, signed_volume, triangle_areas
+from services.surface.repair import bounds, clean_mesh, mesh_topology, signed_volume, triangle_areas
 
 
 @dataclass
@@ -284,6 +284,8 @@ def _check_elements(path: Path, raw: RawSurface, max_elements: int | None) -> No
 
 
 def _check_finite(path: Path, array: np.ndarray, what: str) -> None:
+    if np.isfinite(array).all():  # the usual case: one flat pass, the rows counted only when refused
+        return
     bad = int(np.count_nonzero(~np.isfinite(array).all(axis=1)))
     if bad:
         raise MeshError(path, f"{bad:,} of {len(array):,} {what} have NaN or infinite coordinates")
@@ -400,5 +402,5 @@ def cloud_report(count: int, low: np.ndarray, high: np.ndarray, units: str | Non
 
 
 def _bbox(points: np.ndarray) -> dict:
-    low, high = points.min(axis=0), points.max(axis=0)
+    low, high = bounds(points)
     return {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))}
