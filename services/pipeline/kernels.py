@@ -40,7 +40,8 @@ def warm_up_kernels(*, signed: bool = True, pictures: bool = True) -> None:
 
 
 def kernels_compiled() -> bool | None:
-    """Whether numba's cache holds the distance engine's kernels (None: numba's cache cannot be read).
+    """Whether numba's cache holds the kernels of loading and the distance engine (None: numba's cache
+    cannot be read).
 
     Looks at the index files numba reads before it compiles; an index is stale after its source file
     changes (an edit, an upgrade). A module counts as compiled when any of its cached kernels has an entry:
@@ -52,9 +53,9 @@ def kernels_compiled() -> bool | None:
         from numba.core.registry import CPUDispatcher
 
         from services.distance import bvh, morton, pseudonormals, triangle
-        from services.surface import sampling
+        from services.surface import repair_kernels, sampling
 
-        for module in (bvh, morton, pseudonormals, sampling, triangle):
+        for module in (repair_kernels, bvh, morton, pseudonormals, sampling, triangle):
             kernels = [kernel for kernel in vars(module).values() if isinstance(kernel, CPUDispatcher)]
             caches = [cache for cache in (getattr(kernel, "_cache", None) for kernel in kernels)
                       if isinstance(cache, FunctionCache)]
