@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
-from typing import ParamSpec, TypeVar
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Annotated, ParamSpec, TypeVar
 
-from fastapi import Request
-from pydantic import ValidationError
+from fastapi import Query, Request
+from pydantic import BeforeValidator, ValidationError
 
 from services import limits
 from services.errors import LiveUnavailable, StorageError
@@ -17,11 +19,49 @@ from services.jobs.runtime import Runtime
 from .auth import tenant
 from .problems import MEDIA_TYPE, Problem
 
-__all__ = ["ERRORS", "JOB_ID", "errors_of", "live_errors", "get_runtime", "parse_json", "storage_errors", "tenant"]
+__all__ = ["ERRORS", "JOB_ID", "CreatedWindow", "DateTime", "created_window", "errors_of", "live_errors", "get_runtime",
+           "parse_json", "storage_errors", "tenant"]
 T = TypeVar("T")
 P = ParamSpec("P")
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 ERRORS = {code: {"content": {MEDIA_TYPE: {}}} for code in (401, 404, 409, 410, 413, 415, 422, 503)}
+_DATE_TIME = re.compile(r"^\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}:\d{2}")
+
+
+def _date_time_text(value: object) -> object:
+    # a date and a time of day as text (the schema's date-time): pydantic alone would also take a bare
+    # date, or a number as unix seconds
+    if isinstance(value, str) and not _DATE_TIME.match(value):
+        raise ValueError("not a date-time like 2026-12-13T08:00:00Z (UTC if no offset)")
+    return value
+
+
+DateTime = Annotated[datetime, BeforeValidator(_date_time_text)]
+
+
+def _utc(at: datetime | None) -> str | None:
+    if at is None:
+        return None
+    return (at.replace(tzinfo=timezone.utc) if at.tzinfo is None else at).isoformat()
+
+
+@dataclass(frozen=True)
+class CreatedWindow:
+    """The creation-time bounds of a listing or a trend, as ISO strings in UTC (None: unbounded)."""
+
+    after: str | None
+    before: str | None
+
+
+def created_window(
+        created_after: DateTime | None = Query(None, description="Only jobs created at or after this time "  # noqa: B008
+                                               "(inclusive; ISO 8601, UTC if no offset)."),
+        created_before: DateTime | None = Query(None, description="Only jobs created before this time "  # noqa: B008
+                                                "(exclusive; ISO 8601, UTC if no offset)."),
+) -> CreatedWindow:
+    """The ``created_after`` / ``created_before`` query parameters that ``GET /v1/jobs`` and ``GET /v1/trends``
+    share (a dependency: one declaration, one schema)."""
+    return CreatedWindow(_utc(created_after), _utc(created_before))
 
 
 def get_runtime(request: Request) -> Runtime:

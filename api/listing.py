@@ -8,19 +8,17 @@ derived: a queued or running job's progress and note come from the live state, a
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
-from datetime import datetime, timezone
-from typing import Annotated, Literal, ParamSpec, TypeVar
+from typing import Literal, ParamSpec, TypeVar
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, BeforeValidator
+from pydantic import BaseModel
 
 from services import jobs
 from services.jobs.index import rows as index_rows
 
-from .deps import ERRORS, JOB_ID, get_runtime, tenant
+from .deps import ERRORS, JOB_ID, CreatedWindow, created_window, get_runtime, tenant
 from .jobs import Job, find_job
 from .problems import Problem
 
@@ -28,30 +26,12 @@ router = APIRouter(prefix="/v1", tags=["jobs"])
 VERDICTS = {"pass": True, "fail": False}
 T = TypeVar("T")
 P = ParamSpec("P")
-_DATE_TIME = re.compile(r"^\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}:\d{2}")
-
-
-def _date_time_text(value: object) -> object:
-    # a date and a time of day as text (the schema's date-time): pydantic alone would also take a bare
-    # date, or a number as unix seconds
-    if isinstance(value, str) and not _DATE_TIME.match(value):
-        raise ValueError("not a date-time like 2026-12-13T08:00:00Z (UTC if no offset)")
-    return value
-
-
-DateTime = Annotated[datetime, BeforeValidator(_date_time_text)]
 State = Literal["queued", "running", "succeeded", "failed", "cancelled"]  # services.jobs.STATES
 
 
 class JobList(BaseModel):
     jobs: list[Job]
     next_cursor: str | None = None
-
-
-def _utc(at: datetime | None) -> str | None:
-    if at is None:
-        return None
-    return (at.replace(tzinfo=timezone.utc) if at.tzinfo is None else at).isoformat()
 
 
 def index_errors(fn: Callable[P, T], *args: P.args, **kwargs: P.kwargs) -> T:
@@ -106,7 +86,7 @@ def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[s
 def list_jobs(request: Request, tenant: str = Depends(tenant),
               state: list[State] = Query([], description="Only jobs in one of these states."),  # noqa: B008
               verdict: Literal["pass", "fail"] | None = Query(None, description="Only jobs with that verdict."),
-              created_after: DateTime | None = Query(None), created_before: DateTime | None = Query(None),  # noqa: B008
+              created: CreatedWindow = Depends(created_window),  # noqa: B008
               limit: int = Query(50, ge=1, le=200),
               cursor: str | None = Query(None, pattern=JOB_ID.pattern, description="next_cursor of the page before."),
               ) -> JSONResponse:
@@ -115,7 +95,7 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
     index = index_errors(lambda: get_runtime(request).index)
     found, next_cursor = index_errors(
         index.list_jobs, tenant, labels=labels, states=state, verdict=VERDICTS.get(verdict),
-        created_after=_utc(created_after), created_before=_utc(created_before), cursor=cursor, limit=limit)
+        created_after=created.after, created_before=created.before, cursor=cursor, limit=limit)
     # already JobList's shape: answered as it is, not validated a second time by the response model
     return JSONResponse(JobList(jobs=listed_jobs(request, tenant, found, state), next_cursor=next_cursor)
                         .model_dump(mode="json"))

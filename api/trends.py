@@ -15,8 +15,8 @@ from pydantic import BaseModel, Field
 
 from services.jobs import trends
 
-from .deps import ERRORS, get_runtime, tenant
-from .listing import DateTime, _utc, index_errors, label_filter
+from .deps import ERRORS, CreatedWindow, created_window, get_runtime, tenant
+from .listing import index_errors, label_filter
 from .problems import Problem
 
 router = APIRouter(prefix="/v1", tags=["trends"])
@@ -62,7 +62,7 @@ class Trend(BaseModel):
                         "`max`, `mean`, `rms` of |d|; `share_in_tolerance` of the verdict.")
 def get_trend(request: Request, tenant: str = Depends(tenant),
               metric: Metric = Query(..., description="The figure each point shows."),  # noqa: B008
-              created_after: DateTime | None = Query(None), created_before: DateTime | None = Query(None),  # noqa: B008
+              created: CreatedWindow = Depends(created_window),  # noqa: B008
               limit: int = Query(1000, ge=1, le=10_000, description="At most this many points, the newest.")
               ) -> JSONResponse:
     label = label_filter(request)
@@ -71,6 +71,6 @@ def get_trend(request: Request, tenant: str = Depends(tenant),
                       "label.part=4711", errors=[{"loc": "label", "msg": "no label.<key>=<value> given"}])
     index = index_errors(lambda: get_runtime(request).index)
     found = index_errors(index.trend, tenant, trends.METRICS[metric], labels=label,
-                         created_after=_utc(created_after), created_before=_utc(created_before), limit=limit)
+                         created_after=created.after, created_before=created.before, limit=limit)
     # already Trend's shape (tests/service/test_trends.py validates it): not validated a second time
     return JSONResponse(trends.document(label, metric, found))
