@@ -57,13 +57,26 @@ def label_filter(request: Request) -> dict[str, str]:
     return labels
 
 
-def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[str] = ()) -> list[Job]:
-    """Listed jobs from index rows; a job not ended is shown as its status shows it (live progress), and
-    left out when that state is no longer one of ``states``."""
+def listed_document(row: dict, empty: dict) -> dict:
+    """The JSON of an ended job's listing from its index row: what ``Job.model_validate(listed(row))
+    .model_dump(mode="json")`` gives, without the two passes (the row's fields are already of the schema's
+    types; ``tests/service/test_index.py`` holds the two equal). ``empty``: :func:`empty_job`."""
+    return {**empty, **index_rows.listed(row)}
+
+
+def empty_job() -> dict:
+    """A listed job's fields that the index does not fill, as the model dumps them (its defaults)."""
+    return Job.model_construct(id="", state="").model_dump(mode="json")
+
+
+def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[str] = ()) -> list[dict]:
+    """Listed jobs (``Job``'s JSON) from index rows; a job not ended is shown as its status shows it (live
+    progress), and left out when that state is no longer one of ``states``."""
     out = []
+    empty = empty_job()
     for row in found:
         if row["state"] in jobs.TERMINAL:
-            out.append(Job.model_validate(index_rows.listed(row)))
+            out.append(listed_document(row, empty))
             continue
         try:
             job = find_job(request, tenant, row["id"], details=False)
@@ -72,7 +85,7 @@ def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[s
                 raise
             job = Job.model_validate(index_rows.listed(row))
         if not states or job.state in states:
-            out.append(job.model_copy(update={"summary": None, "artifacts": []}))
+            out.append(job.model_copy(update={"summary": None, "artifacts": []}).model_dump(mode="json"))
     return out
 
 
@@ -96,9 +109,8 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
     found, next_cursor = index_errors(
         index.list_jobs, tenant, labels=labels, states=state, verdict=VERDICTS.get(verdict),
         created_after=created.after, created_before=created.before, cursor=cursor, limit=limit)
-    # already JobList's shape: answered as it is, not validated a second time by the response model
-    return JSONResponse(JobList(jobs=listed_jobs(request, tenant, found, state), next_cursor=next_cursor)
-                        .model_dump(mode="json"))
+    # already JobList's shape (the ended jobs' JSON made straight from their rows): answered as it is
+    return JSONResponse({"jobs": listed_jobs(request, tenant, found, state), "next_cursor": next_cursor})
 
 
 def batch_jobs(request: Request, record: dict) -> dict[str, dict]:
@@ -110,5 +122,4 @@ def batch_jobs(request: Request, record: dict) -> dict[str, dict]:
     index = index_errors(lambda: get_runtime(request).index)
     found, _ = index_errors(index.list_jobs, tenant, labels={"batch": record["id"]}, limit=MAX_PAIRS)
     deviations = {row["id"]: row["max_deviation"] for row in found}
-    return {job.id: dict(job.model_dump(mode="json"), max_deviation=deviations[job.id])
-            for job in listed_jobs(request, tenant, found)}
+    return {job["id"]: dict(job, max_deviation=deviations[job["id"]]) for job in listed_jobs(request, tenant, found)}

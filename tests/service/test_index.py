@@ -147,6 +147,20 @@ def test_an_ended_row_is_never_moved_back_and_labels_only_grow(url):
     row = index.get("t", job["id"])
     assert row["state"] == "failed" and row["error"]["type"] == "invalid-input" and row["attempts"] is None
     assert index.get("other", job["id"]) is None
+    assert index.trend("t", "max_deviation", labels={"part": "x"}) == []  # failed: no point
+    # a succeeded job's point (beside its labels) is there from its end on, a late start leaves it
+    job = dict(job, id=spec.new_job_id(), spec={"labels": {"part": "x", "line": "2"}})
+    index.put(rows.from_accepted(job))
+    assert index.trend("t", "max_deviation", labels={"part": "x"}) == []  # queued: no point yet
+    summary = {"directions": {"actual_to_reference": {"min": -0.25, "max": 0.125, "mean": 0.05, "rms": 0.1}},
+               "verdict": {"pass": True, "lower": -0.3, "upper": 0.3, "min_share": 0.9}}
+    index.put(rows.from_manifest(manifests.build_manifest(job, "succeeded", summary=summary, attempts=1)))
+    index.put(dict(rows.from_accepted(job), state="running", attempts=2))
+    point = [(job["id"], rows.to_ms(job["created_at"]), 0.25, -0.3, 0.3, 0.9)]
+    for labels in ({"part": "x"}, {"line": "2"}, {"part": "x", "line": "2"}):
+        assert index.trend("t", "max_deviation", labels=labels) == point
+    assert index.trend("t", "max_deviation", labels={"part": "x", "line": "1"}) == []
+    assert index.trend("other", "max_deviation", labels={"part": "x"}) == []
 
 
 def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_models(url):
@@ -167,8 +181,13 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
             for key, value in row["labels"].items():
                 connection.execute(text("INSERT INTO job_labels VALUES (:t, :k, :v, :i)"),
                                    {"t": "t", "k": key, "v": value, "i": row["id"]})
+    database.upgrade(engine, "0004")
+    with engine.begin() as connection:  # the figures a 0004 index held (revision 0003's columns)
+        for row in made:
+            connection.execute(text("UPDATE jobs SET max_deviation = :m, tolerance_upper = 0.5 WHERE id = :id"),
+                               {"m": row["max_deviation"], "id": row["id"]})
     database.upgrade(engine)
-    assert database.current_revision(engine) == database.head_revision() == "0004"
+    assert database.current_revision(engine) == database.head_revision() == "0005"
     assert set(inspect(engine).get_table_names()) >= {"jobs", "job_labels", "batches", "webhooks", "index_state"}
     with engine.connect() as connection:  # the migrations make exactly the tables the code expects
         assert compare_metadata(MigrationContext.configure(connection), metadata) == []
@@ -179,6 +198,12 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
     assert all_pages(index, "t", 5, labels={"part": part}) == oracle(made, "t", {"part": part})
     assert index.counts() == {("t", state): sum(1 for r in made if r["state"] == state)
                               for state in {r["state"] for r in made}}  # the totals filled from the rows
+    labelled = next(r["labels"] for r in made if r["state"] == "succeeded")
+    assert index.trend("t", "max_deviation", labels={"part": labelled["part"]})  # revision 0005's points
+    for labels in ({"part": labelled["part"]}, {"station": labelled["station"]}, labelled):
+        assert index.trend("t", "max_deviation", labels=labels) == [
+            (r["id"], r["created_ms"], r["max_deviation"], None, 0.5, None) for r in sorted(made, key=lambda r: r["id"])
+            if r["state"] == "succeeded" and all(r["labels"][k] == v for k, v in labels.items())]
     database.upgrade(engine)  # again: nothing lost, nothing doubled
     with engine.connect() as connection:
         assert connection.execute(text("SELECT count(*) FROM job_labels")).scalar() == 100
@@ -217,9 +242,14 @@ def test_rebuilt_from_the_store_alone_the_index_lists_the_same_and_the_watchdog_
     listing = {t: index.list_jobs(t, limit=100)[0] for t in ("tenant-a", "tenant-b")}
     assert [len(v) for v in listing.values()] == [4, 1]
     assert listing["tenant-a"][0]["max_deviation"] == 0.5 and listing["tenant-a"][0]["passed"] is True
+    # the points of a trend beside the labels: the succeeded jobs only, each tenant its own
+    series = {t: index.trend(t, "mean", labels={"part": "P-7"}) for t in listing}
+    assert {t: [(p[0], p[2]) for p in v] for t, v in series.items()} == {
+        "tenant-a": [(made[0]["id"], 0.1)], "tenant-b": [(made[3]["id"], 0.1)]}
     counts = sync.rebuild(store, index)
     assert counts == {"tenants": 2, "jobs": 5, "batches": 1, "webhooks": 1}
     assert {t: index.list_jobs(t, limit=100)[0] for t in listing} == listing
+    assert {t: index.trend(t, "mean", labels={"part": "P-7"}) for t in listing} == series
     assert index.webhook_counts() == {("tenant-a", "delivered"): 1}
     # a row missing, a row behind (still running in the index though its manifest is written)
     index.delete("tenant-a", made[1]["id"])
@@ -229,6 +259,7 @@ def test_rebuilt_from_the_store_alone_the_index_lists_the_same_and_the_watchdog_
     assert index.get("tenant-b", made[3]["id"])["state"] == "running"
     assert sorted(sync.repair(store, index)) == sorted([made[1]["id"], made[3]["id"]])
     assert {t: index.list_jobs(t, limit=100)[0] for t in listing} == listing
+    assert {t: index.trend(t, "mean", labels={"part": "P-7"}) for t in listing} == series
     assert sync.repair(store, index) == []  # nothing left to repair
 
 
@@ -246,3 +277,22 @@ def test_the_watchdog_round_reaches_old_rows_a_budget_at_a_time(tmp_path):
         found.append(sync.repair(store, index, budget=3))
     assert found == [ids[:3], ids[3:6], ids[6:]]
     assert sorted(row["id"] for row in index.list_jobs("t", limit=10)[0]) == ids
+
+
+def test_an_ended_jobs_listing_made_from_its_row_is_what_the_model_gives():
+    from api.jobs import Job
+    from api.listing import empty_job, listed_document
+
+    job = {"tenant": "t", "id": spec.new_job_id(), "created_at": spec.now(), "spec": {"labels": {"part": "x"}}}
+    summary = {"directions": {"actual_to_reference": {"min": -0.25, "max": 0.125, "mean": 0.05}},
+               "verdict": {"pass": False, "share_in_tolerance": 0.5, "worst_location": [1.0, 2.0, 3.0]}}
+    ended = [rows.from_manifest(manifests.build_manifest(job, "succeeded", started_at=spec.now(), summary=summary,
+                                                         attempts=2)),
+             rows.from_manifest(manifests.build_manifest(job, "failed", error={"type": "invalid-input",
+                                                                                "detail": "bad"})),
+             rows.from_manifest(manifests.build_manifest(dict(job, spec={}), "cancelled"))]
+    for row in ended:
+        by_model = Job.model_validate(rows.listed(row)).model_dump(mode="json")
+        made = listed_document(row, empty_job())
+        assert made == by_model and list(made) == list(by_model), row["state"]
+    assert ended[0]["verdict"]["worst_location"] == [1.0, 2.0, 3.0] and ended[1]["error"]["detail"] == "bad"

@@ -13,6 +13,10 @@ from __future__ import annotations
 
 from sqlalchemy import JSON, BigInteger, Boolean, Column, Float, Index, Integer, MetaData, String, Table
 
+from services.jobs.index.rows import BAND, FIGURES
+
+SERIES = FIGURES + BAND  # the columns of a trend's point that job_labels repeats from jobs
+
 metadata = MetaData()
 # every table is keyed by its primary key: on SQLite, WITHOUT ROWID stores the rows in that key order
 
@@ -56,6 +60,11 @@ job_labels = Table(
     Column("key", String(200), primary_key=True),
     Column("value", String(400), primary_key=True),
     Column("job_id", String(32), primary_key=True),  # a label's jobs in creation order, a range of the key
+    # a trend's point beside the label (revision 0005), so a label's series is one range of this key and
+    # not one lookup into jobs per point: the job's creation time, and its figures and band if it
+    # succeeded (null while it has not, or if it ended otherwise)
+    Column("created_ms", BigInteger),
+    *(Column(name, Float) for name in SERIES),
     sqlite_with_rowid=False,
 )
 

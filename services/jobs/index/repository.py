@@ -12,11 +12,11 @@ from collections.abc import Callable, Iterable, Sequence
 from functools import cached_property
 from typing import Any
 
-from sqlalchemy import ColumnClause, and_, delete, exists, func, literal_column, or_, select, update
+from sqlalchemy import ColumnClause, and_, bindparam, delete, exists, func, literal_column, or_, select, update
 from sqlalchemy.engine import Connection, Engine
 
 from services.jobs.index import database
-from services.jobs.index.models import batches, index_state, job_labels, jobs, totals, webhooks
+from services.jobs.index.models import SERIES, batches, index_state, job_labels, jobs, totals, webhooks
 from services.jobs.index.rows import BAND, FIGURES, to_ms
 from services.jobs.spec import STATES, TERMINAL, id_floor
 
@@ -26,6 +26,21 @@ SLACK_MS = 60_000  # an id is made just before its job's created_at: time bounds
 CHUNK = 500  # rows per statement of a bulk write
 # the terminal states as SQL literals: a statement run with many parameter sets cannot expand a bound list
 ENDED: list[ColumnClause[str]] = [literal_column(f"'{state}'") for state in TERMINAL]
+POINT = ("created_ms", *SERIES)  # what a label row repeats of its job's: its point of a trend
+
+
+def _values(row: dict) -> dict:
+    """The parameters of a job's row: every column (the not-null ones defaulted)."""
+    return {name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
+
+
+def _labels(row: dict) -> list[dict]:
+    """The label rows of a job's row, each with the job's point: its figures only if it succeeded."""
+    succeeded = row["state"] == "succeeded"
+    point = {"created_ms": row.get("created_ms"),
+             **{name: row.get(name) if succeeded else None for name in SERIES}}
+    return [{"tenant": row["tenant"], "key": key, "value": value, "job_id": row["id"], **point}
+            for key, value in (row.get("labels") or {}).items()]
 
 
 def _insert(dialect: str) -> Callable[..., Any]:
@@ -51,13 +66,16 @@ class Index:
     def __init__(self, engine: Engine):
         self.engine = engine
         self.insert = _insert(engine.dialect.name)
+        self._singles: dict[tuple[int, bool], Any] = {}  # the statements of put on PostgreSQL, by shape
 
     @cached_property
     def _upserts(self):
         """The statements of :meth:`put_many`, made once: building them took as long as the write itself.
 
         One statement, many parameter sets: SQLAlchemy batches them into multi-row INSERTs itself
-        ("insertmanyvalues"), and compiles the statement once (its cache).
+        ("insertmanyvalues"), and compiles the statement once (its cache). The labels of a job not ended
+        are only ever added; those of an ended job take its point of the series (its figures), which the
+        job's row took too (a terminal row always replaces the one before).
         """
         statement = self.insert(jobs)
         changed = {name: statement.excluded[name] for name in JOB_COLUMNS if name not in ("tenant", "id")}
@@ -65,27 +83,57 @@ class Index:
         statement = statement.on_conflict_do_update(
             index_elements=["tenant", "id"], set_=changed,
             where=jobs.c.state.not_in(ENDED) | statement.excluded.state.in_(ENDED))
-        return statement, self.insert(job_labels).on_conflict_do_nothing()
+        labelled = self.insert(job_labels)
+        ended = labelled.on_conflict_do_update(index_elements=["tenant", "key", "value", "job_id"],
+                                               set_={name: labelled.excluded[name] for name in POINT})
+        return statement, labelled.on_conflict_do_nothing(), ended
 
     # writes ------------------------------------------------------------------------------------------
     def put(self, row: dict) -> None:
-        """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields)."""
-        self.put_many([row])
+        """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields).
+
+        On PostgreSQL one statement in autocommit (the job's row and its labels in one ``WITH``): one
+        round trip to the server, where a transaction of two statements took four (bench/README.md).
+        """
+        if self.engine.dialect.name != "postgresql":
+            self.put_many([row])
+            return
+        values = _values(row)
+        labels = _labels(row)
+        params = {f"j_{name}": value for name, value in values.items()}
+        for i, label in enumerate(labels):
+            params.update({f"l{i}_{name}": value for name, value in label.items()})
+        statement = self._single(len(labels), row["state"] in TERMINAL)
+        with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.execute(statement, params)
+
+    def _single(self, labels: int, ended: bool):
+        """The statement of :meth:`put` on PostgreSQL for a row with ``labels`` labels, made once each."""
+        key = (labels, ended)
+        if key not in self._singles:
+            statement, added, taken = self._upserts
+            row = statement.values({name: bindparam(f"j_{name}", type_=jobs.c[name].type) for name in JOB_COLUMNS})
+            if labels:
+                names = [c.name for c in job_labels.columns]
+                rows = [{name: bindparam(f"l{i}_{name}", type_=job_labels.c[name].type) for name in names}
+                        for i in range(labels)]
+                row = (taken if ended else added).values(rows).add_cte(row.cte("job_row"))
+            self._singles[key] = row
+        return self._singles[key]
 
     def put_many(self, rows: Sequence[dict], connection: Connection | None = None) -> None:
         """Upsert many job rows in chunks of :data:`CHUNK`, in one transaction."""
         if connection is None:
             with self.engine.begin() as connection:
                 return self.put_many(rows, connection)
-        statement, labelled = self._upserts
+        statement, added, taken = self._upserts
         for start in range(0, len(rows), CHUNK):
             chunk = rows[start:start + CHUNK]
-            connection.execute(statement, [{name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
-                                           for row in chunk])
-            labels = [{"tenant": row["tenant"], "key": key, "value": value, "job_id": row["id"]}
-                      for row in chunk for key, value in (row.get("labels") or {}).items()]
-            if labels:
-                connection.execute(labelled, labels)
+            connection.execute(statement, [_values(row) for row in chunk])
+            for ended, labelled in ((False, added), (True, taken)):
+                labels = [label for row in chunk if (row["state"] in TERMINAL) is ended for label in _labels(row)]
+                if labels:
+                    connection.execute(labelled, labels)
 
     def delete(self, tenant: str, job_id: str) -> None:
         """Remove a job's row and labels (a submit answered as refused leaves no row)."""
@@ -178,19 +226,39 @@ class Index:
               created_after: str | None = None, created_before: str | None = None, until_id: str | None = None,
               limit: int = 10_000) -> list[tuple]:
         """The series of one part number over the archive: ``(job id, created ms, figure, tolerance_lower,
-        tolerance_upper, min_share)`` of the tenant's succeeded jobs matching ``labels`` that have the
-        figure, the last ``limit`` of them (up to ``until_id`` inclusive, if given), oldest first.
-        ``figure`` is one of :data:`FIGURES`."""
+        tolerance_upper, min_share)`` of the tenant's succeeded jobs matching ``labels`` (at least one)
+        that have the figure, the last ``limit`` of them (up to ``until_id`` inclusive, if given), oldest
+        first. ``figure`` is one of :data:`FIGURES`."""
         if figure not in FIGURES:
             raise ValueError(f"figure: one of {', '.join(FIGURES)}, not {figure!r}")
-        columns = [jobs.c.id, jobs.c.created_ms, jobs.c[figure], *(jobs.c[name] for name in BAND)]
-        query = self._filtered(tenant, labels or {}, ("succeeded",), None, created_after, created_before, None,
-                               columns=columns, descending=True).where(jobs.c[figure].is_not(None))
+        items = list((labels or {}).items())
+        if not items:
+            raise ValueError("a trend is the series of a label: give at least one")
+        # one range of the first label's key, in id order, its points beside it (revision 0005): the
+        # figures are there for succeeded jobs only
+        series = job_labels
+        (key, value), others = items[0], items[1:]
+        query = (select(series.c.job_id, series.c.created_ms, series.c[figure], *(series.c[name] for name in BAND))
+                 .where(series.c.tenant == tenant, series.c.key == key, series.c.value == value,
+                        series.c[figure].is_not(None)))
+        for key, value in others:
+            other = job_labels.alias()
+            query = query.where(exists().where(other.c.tenant == tenant, other.c.key == key, other.c.value == value,
+                                               other.c.job_id == series.c.job_id))
+        after, before = to_ms(created_after), to_ms(created_before)
+        if after is not None:
+            query = query.where(series.c.job_id >= id_floor((after - SLACK_MS) / 1000), series.c.created_ms >= after)
+        if before is not None:
+            query = query.where(series.c.job_id < id_floor((before + SLACK_MS) / 1000), series.c.created_ms < before)
         if until_id is not None:
-            query = query.where(jobs.c.id <= until_id)
+            query = query.where(series.c.job_id <= until_id)
+        query = query.order_by(series.c.job_id.desc()).limit(limit)
         with self.engine.connect() as connection:
-            found = connection.execute(query.limit(limit)).all()
-        return [tuple(row) for row in reversed(found)]
+            # the driver's tuples as they are (these columns need no conversion): SQLAlchemy's rows cost
+            # more than the query (bench/README.md)
+            found = connection.execute(query).cursor.fetchall()
+        found.reverse()
+        return found
 
     def counts(self) -> dict[tuple[str, str], int]:
         """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
