@@ -12,7 +12,20 @@ from collections.abc import Callable, Iterable, Sequence
 from functools import cached_property
 from typing import Any
 
-from sqlalchemy import ColumnClause, and_, bindparam, delete, exists, func, literal_column, or_, select, update
+from sqlalchemy import (
+    ColumnClause,
+    and_,
+    bindparam,
+    case,
+    delete,
+    exists,
+    func,
+    literal_column,
+    or_,
+    select,
+    true,
+    update,
+)
 from sqlalchemy.engine import Connection, Engine
 
 from services.jobs.index import database
@@ -66,7 +79,6 @@ class Index:
     def __init__(self, engine: Engine):
         self.engine = engine
         self.insert = _insert(engine.dialect.name)
-        self._singles: dict[tuple[int, bool], Any] = {}  # the statements of put on PostgreSQL, by shape
 
     @cached_property
     def _upserts(self):
@@ -92,34 +104,37 @@ class Index:
     def put(self, row: dict) -> None:
         """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields).
 
-        On PostgreSQL one statement in autocommit (the job's row and its labels in one ``WITH``): one
-        round trip to the server, where a transaction of two statements took four (bench/README.md).
+        On PostgreSQL one statement in autocommit: the job's row, and its labels from the row written (a
+        ``WITH`` of the upsert, :meth:`_one`), one round trip to the server where a transaction of two
+        statements took four (bench/README.md).
         """
         if self.engine.dialect.name != "postgresql":
             self.put_many([row])
             return
-        values = _values(row)
-        labels = _labels(row)
-        params = {f"j_{name}": value for name, value in values.items()}
-        for i, label in enumerate(labels):
-            params.update({f"l{i}_{name}": value for name, value in label.items()})
-        statement = self._single(len(labels), row["state"] in TERMINAL)
         with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.execute(statement, params)
+            connection.execute(self._one[row["state"] in TERMINAL], _values(row))
 
-    def _single(self, labels: int, ended: bool):
-        """The statement of :meth:`put` on PostgreSQL for a row with ``labels`` labels, made once each."""
-        key = (labels, ended)
-        if key not in self._singles:
-            statement, added, taken = self._upserts
-            row = statement.values({name: bindparam(f"j_{name}", type_=jobs.c[name].type) for name in JOB_COLUMNS})
-            if labels:
-                names = [c.name for c in job_labels.columns]
-                rows = [{name: bindparam(f"l{i}_{name}", type_=job_labels.c[name].type) for name in names}
-                        for i in range(labels)]
-                row = (taken if ended else added).values(rows).add_cte(row.cte("job_row"))
-            self._singles[key] = row
-        return self._singles[key]
+    @cached_property
+    def _one(self) -> dict[bool, Any]:
+        """The statements of :meth:`put` on PostgreSQL, made once (by whether the row has ended): the
+        upsert of :attr:`_upserts` returning the row it wrote, and its labels (``json_each_text`` of its
+        ``labels``) with its point. An upsert refused (a late start after an end) returns no row and
+        adds no labels; its labels came with the job's first row."""
+        statement, _, _ = self._upserts
+        written = statement.values({name: bindparam(name, type_=jobs.c[name].type) for name in JOB_COLUMNS})
+        written = written.returning(jobs.c.tenant, jobs.c.id, jobs.c.state, jobs.c.labels,
+                                    *(jobs.c[name] for name in POINT)).cte("written")
+        pairs = func.json_each_text(written.c.labels).table_valued("key", "value").alias("label")
+        succeeded = written.c.state == "succeeded"
+        source = (select(written.c.tenant, pairs.c.key, pairs.c.value, written.c.id, written.c.created_ms,
+                         *(case((succeeded, written.c[name])) for name in SERIES))
+                  .select_from(written).join(pairs, true()))
+        names = ["tenant", "key", "value", "job_id", *POINT]
+        added = self.insert(job_labels).from_select(names, source)
+        taken = self.insert(job_labels).from_select(names, source)
+        return {False: added.on_conflict_do_nothing(),
+                True: taken.on_conflict_do_update(index_elements=["tenant", "key", "value", "job_id"],
+                                                  set_={name: taken.excluded[name] for name in POINT})}
 
     def put_many(self, rows: Sequence[dict], connection: Connection | None = None) -> None:
         """Upsert many job rows in chunks of :data:`CHUNK`, in one transaction."""
