@@ -271,7 +271,7 @@ class Index:
         with self.engine.connect() as connection:
             # the driver's tuples as they are (these columns need no conversion): SQLAlchemy's rows cost
             # more than the query (bench/README.md)
-            found = connection.execute(query).cursor.fetchall()
+            found = list(connection.execute(query).cursor.fetchall())
         found.reverse()
         return found
 
