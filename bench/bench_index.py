@@ -17,7 +17,9 @@ call to rows in hand:
   and the CPU time per request of this process (client and app: the part the machine's load does not add);
 - **trend**: ``trend(max_deviation, label part=X)``, 10,000 points: p50 of 20; and through the route,
   ``GET /v1/trends?label.part=X&metric=max&limit=10000`` (the chart, its rules and Cpk as JSON): p50 of 10;
-- **a submit's write**: the row of one accepted job (``put``, its own transaction), 200 times: p50, p99;
+- **a submit's write**: the row of one accepted job (``put``: on PostgreSQL one statement in autocommit),
+  200 times, alternating with the same write as a transaction of two statements (``put_many``, which
+  ``put`` was before): p50, p99 of each;
 - **a /metrics scrape's counts**: jobs by tenant and state, webhooks, bytes by kind: p50 of 5;
 - **bytes per job**: the database's size on disk (SQLite: the file after a checkpoint; PostgreSQL: the
   tables and their indexes, ``pg_total_relation_size``) over the rows.
@@ -179,13 +181,14 @@ def run(url: str, n: int, label: str) -> dict:
     from services.jobs.index.rows import from_accepted
     from services.jobs.spec import new_job_id, now
 
-    accepts = []
-    for i in range(200):  # what a submit adds: one row and its labels, its own transaction
-        job = {"tenant": TENANT, "id": new_job_id(), "created_at": now(),
-               "spec": {"labels": {"part": f"P-{i % parts}", "station": "S1"}}}
+    accepts, in_transaction = [], []
+    for i in range(400):  # what a submit adds: one row and its labels (put), alternating with the same
+        job = {"tenant": TENANT, "id": new_job_id(), "created_at": now(),  # write as the two statements
+               "spec": {"labels": {"part": f"P-{i % parts}", "station": "S1"}}}  # of one transaction
+        write = index.put if i % 2 == 0 else index.put_many  # (put_many, what put was before 0005)
         clock = time.perf_counter()
-        index.put(from_accepted(job))
-        accepts.append(time.perf_counter() - clock)
+        write(from_accepted(job)) if write == index.put else write([from_accepted(job)])
+        (accepts if i % 2 == 0 else in_transaction).append(time.perf_counter() - clock)
     return {"database": label, "rows": n, "insert_s": round(insert, 1), "rows_per_s": round(n / insert),
             "first_page_p50_ms": round(statistics.median(first) * 1000, 2),
             "first_page_p99_ms": round(percentile(first, 99) * 1000, 2),
@@ -200,7 +203,9 @@ def run(url: str, n: int, label: str) -> dict:
             "bytes_per_job": round(size / n),
             "metrics_counts_p50_ms": round(statistics.median(counts) * 1000, 1),
             "accept_write_p50_ms": round(statistics.median(accepts) * 1000, 2),
-            "accept_write_p99_ms": round(percentile(accepts, 99) * 1000, 2)}
+            "accept_write_p99_ms": round(percentile(accepts, 99) * 1000, 2),
+            "two_statements_p50_ms": round(statistics.median(in_transaction) * 1000, 2),
+            "two_statements_p99_ms": round(percentile(in_transaction, 99) * 1000, 2)}
 
 
 def main() -> None:
@@ -234,7 +239,8 @@ def main() -> None:
               f"(healthz {r['healthz_p50_ms']}, CPU {r['route_cpu_ms']}) | "
               f"{r['paging_matches']:,} in {r['paging_s']} s | {r['trend_points']:,} in {r['trend_p50_ms']} ms "
               f"(CPU {r['trend_cpu_ms']}, route {r['trend_route_p50_ms']}) | "
-              f"{r['bytes_per_job']} | {r['accept_write_p50_ms']} / {r['accept_write_p99_ms']} ms | "
+              f"{r['bytes_per_job']} | {r['accept_write_p50_ms']} / {r['accept_write_p99_ms']} ms "
+              f"(two statements {r['two_statements_p50_ms']} / {r['two_statements_p99_ms']}) | "
               f"{r['metrics_counts_p50_ms']} ms |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
