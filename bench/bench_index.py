@@ -185,10 +185,13 @@ def run(url: str, n: int, label: str) -> dict:
     for i in range(400):  # what a submit adds: one row and its labels (put), alternating with the same
         job = {"tenant": TENANT, "id": new_job_id(), "created_at": now(),  # write as the two statements
                "spec": {"labels": {"part": f"P-{i % parts}", "station": "S1"}}}  # of one transaction
-        write = index.put if i % 2 == 0 else index.put_many  # (put_many, what put was before 0005)
         clock = time.perf_counter()
-        write(from_accepted(job)) if write == index.put else write([from_accepted(job)])
-        (accepts if i % 2 == 0 else in_transaction).append(time.perf_counter() - clock)
+        if i % 2 == 0:
+            index.put(from_accepted(job))
+            accepts.append(time.perf_counter() - clock)
+        else:  # put_many: what put was before revision 0005
+            index.put_many([from_accepted(job)])
+            in_transaction.append(time.perf_counter() - clock)
     return {"database": label, "rows": n, "insert_s": round(insert, 1), "rows_per_s": round(n / insert),
             "first_page_p50_ms": round(statistics.median(first) * 1000, 2),
             "first_page_p99_ms": round(percentile(first, 99) * 1000, 2),
