@@ -288,23 +288,21 @@ class Index:
         with self.engine.connect() as connection:
             return {(tenant, state): n for tenant, state, n in connection.execute(query)}
 
-    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor, columns=None,
-                  descending=False):
+    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor):
         unknown = set(states) - set(STATES)
         if unknown:
             raise ValueError(f"state: unknown state {sorted(unknown)[0]!r}")
-        columns = columns or [jobs]
         after, before = to_ms(created_after), to_ms(created_before)
         items = list(labels.items())
         if items:  # the first label's jobs are one range of the labels' key, in id order
             key, value = items[0]
             order = job_labels.c.job_id
-            query = (select(*columns).select_from(job_labels.join(jobs, and_(
+            query = (select(jobs).select_from(job_labels.join(jobs, and_(
                 jobs.c.tenant == job_labels.c.tenant, jobs.c.id == job_labels.c.job_id)))
                 .where(job_labels.c.tenant == tenant, job_labels.c.key == key, job_labels.c.value == value))
         else:
             order = jobs.c.id
-            query = select(*columns).where(jobs.c.tenant == tenant)
+            query = select(jobs).where(jobs.c.tenant == tenant)
         for key, value in items[1:]:
             other = job_labels.alias()
             query = query.where(exists().where(other.c.tenant == tenant, other.c.job_id == jobs.c.id,
@@ -319,7 +317,7 @@ class Index:
             query = query.where(jobs.c.state.in_(list(states)))
         if verdict is not None:
             query = query.where(jobs.c.passed.is_(verdict))
-        return query.order_by(order.desc() if descending else order)
+        return query.order_by(order)
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
         """``(tenant, id)`` of up to ``limit`` ended jobs, oldest end first, with a kind whose lifetime
