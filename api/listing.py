@@ -8,19 +8,17 @@ derived: a queued or running job's progress and note come from the live state, a
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
-from datetime import datetime, timezone
-from typing import Annotated, Literal, ParamSpec, TypeVar
+from typing import Literal, ParamSpec, TypeVar
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, BeforeValidator
+from pydantic import BaseModel
 
 from services import jobs
 from services.jobs.index import rows as index_rows
 
-from .deps import ERRORS, JOB_ID, get_runtime, tenant
+from .deps import ERRORS, JOB_ID, CreatedWindow, created_window, get_runtime, tenant
 from .jobs import Job, find_job
 from .problems import Problem
 
@@ -28,30 +26,12 @@ router = APIRouter(prefix="/v1", tags=["jobs"])
 VERDICTS = {"pass": True, "fail": False}
 T = TypeVar("T")
 P = ParamSpec("P")
-_DATE_TIME = re.compile(r"^\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}:\d{2}")
-
-
-def _date_time_text(value: object) -> object:
-    # a date and a time of day as text (the schema's date-time): pydantic alone would also take a bare
-    # date, or a number as unix seconds
-    if isinstance(value, str) and not _DATE_TIME.match(value):
-        raise ValueError("not a date-time like 2026-12-13T08:00:00Z (UTC if no offset)")
-    return value
-
-
-DateTime = Annotated[datetime, BeforeValidator(_date_time_text)]
 State = Literal["queued", "running", "succeeded", "failed", "cancelled"]  # services.jobs.STATES
 
 
 class JobList(BaseModel):
     jobs: list[Job]
     next_cursor: str | None = None
-
-
-def _utc(at: datetime | None) -> str | None:
-    if at is None:
-        return None
-    return (at.replace(tzinfo=timezone.utc) if at.tzinfo is None else at).isoformat()
 
 
 def index_errors(fn: Callable[P, T], *args: P.args, **kwargs: P.kwargs) -> T:
@@ -77,13 +57,26 @@ def label_filter(request: Request) -> dict[str, str]:
     return labels
 
 
-def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[str] = ()) -> list[Job]:
-    """Listed jobs from index rows; a job not ended is shown as its status shows it (live progress), and
-    left out when that state is no longer one of ``states``."""
+def listed_document(row: dict, empty: dict) -> dict:
+    """The JSON of an ended job's listing from its index row: what ``Job.model_validate(listed(row))
+    .model_dump(mode="json")`` gives, without the two passes (the row's fields are already of the schema's
+    types; ``tests/service/test_index.py`` holds the two equal). ``empty``: :func:`empty_job`."""
+    return {**empty, **index_rows.listed(row)}
+
+
+def empty_job() -> dict:
+    """A listed job's fields that the index does not fill, as the model dumps them (its defaults)."""
+    return Job.model_construct(id="", state="").model_dump(mode="json")
+
+
+def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[str] = ()) -> list[dict]:
+    """Listed jobs (``Job``'s JSON) from index rows; a job not ended is shown as its status shows it (live
+    progress), and left out when that state is no longer one of ``states``."""
     out = []
+    empty = empty_job()
     for row in found:
         if row["state"] in jobs.TERMINAL:
-            out.append(Job.model_validate(index_rows.listed(row)))
+            out.append(listed_document(row, empty))
             continue
         try:
             job = find_job(request, tenant, row["id"], details=False)
@@ -92,7 +85,7 @@ def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[s
                 raise
             job = Job.model_validate(index_rows.listed(row))
         if not states or job.state in states:
-            out.append(job.model_copy(update={"summary": None, "artifacts": []}))
+            out.append(job.model_copy(update={"summary": None, "artifacts": []}).model_dump(mode="json"))
     return out
 
 
@@ -106,7 +99,7 @@ def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[s
 def list_jobs(request: Request, tenant: str = Depends(tenant),
               state: list[State] = Query([], description="Only jobs in one of these states."),  # noqa: B008
               verdict: Literal["pass", "fail"] | None = Query(None, description="Only jobs with that verdict."),
-              created_after: DateTime | None = Query(None), created_before: DateTime | None = Query(None),  # noqa: B008
+              created: CreatedWindow = Depends(created_window),  # noqa: B008
               limit: int = Query(50, ge=1, le=200),
               cursor: str | None = Query(None, pattern=JOB_ID.pattern, description="next_cursor of the page before."),
               ) -> JSONResponse:
@@ -115,10 +108,9 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
     index = index_errors(lambda: get_runtime(request).index)
     found, next_cursor = index_errors(
         index.list_jobs, tenant, labels=labels, states=state, verdict=VERDICTS.get(verdict),
-        created_after=_utc(created_after), created_before=_utc(created_before), cursor=cursor, limit=limit)
-    # already JobList's shape: answered as it is, not validated a second time by the response model
-    return JSONResponse(JobList(jobs=listed_jobs(request, tenant, found, state), next_cursor=next_cursor)
-                        .model_dump(mode="json"))
+        created_after=created.after, created_before=created.before, cursor=cursor, limit=limit)
+    # already JobList's shape (the ended jobs' JSON made straight from their rows): answered as it is
+    return JSONResponse({"jobs": listed_jobs(request, tenant, found, state), "next_cursor": next_cursor})
 
 
 def batch_jobs(request: Request, record: dict) -> dict[str, dict]:
@@ -130,5 +122,4 @@ def batch_jobs(request: Request, record: dict) -> dict[str, dict]:
     index = index_errors(lambda: get_runtime(request).index)
     found, _ = index_errors(index.list_jobs, tenant, labels={"batch": record["id"]}, limit=MAX_PAIRS)
     deviations = {row["id"]: row["max_deviation"] for row in found}
-    return {job.id: dict(job.model_dump(mode="json"), max_deviation=deviations[job.id])
-            for job in listed_jobs(request, tenant, found)}
+    return {job["id"]: dict(job, max_deviation=deviations[job["id"]]) for job in listed_jobs(request, tenant, found)}

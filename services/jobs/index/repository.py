@@ -12,11 +12,24 @@ from collections.abc import Callable, Iterable, Sequence
 from functools import cached_property
 from typing import Any
 
-from sqlalchemy import ColumnClause, and_, delete, exists, func, literal_column, or_, select, update
+from sqlalchemy import (
+    ColumnClause,
+    and_,
+    bindparam,
+    case,
+    delete,
+    exists,
+    func,
+    literal_column,
+    or_,
+    select,
+    true,
+    update,
+)
 from sqlalchemy.engine import Connection, Engine
 
 from services.jobs.index import database
-from services.jobs.index.models import batches, index_state, job_labels, jobs, totals, webhooks
+from services.jobs.index.models import SERIES, batches, index_state, job_labels, jobs, totals, webhooks
 from services.jobs.index.rows import BAND, FIGURES, to_ms
 from services.jobs.spec import STATES, TERMINAL, id_floor
 
@@ -26,6 +39,21 @@ SLACK_MS = 60_000  # an id is made just before its job's created_at: time bounds
 CHUNK = 500  # rows per statement of a bulk write
 # the terminal states as SQL literals: a statement run with many parameter sets cannot expand a bound list
 ENDED: list[ColumnClause[str]] = [literal_column(f"'{state}'") for state in TERMINAL]
+POINT = ("created_ms", *SERIES)  # what a label row repeats of its job's: its point of a trend
+
+
+def _values(row: dict) -> dict:
+    """The parameters of a job's row: every column (the not-null ones defaulted)."""
+    return {name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
+
+
+def _labels(row: dict) -> list[dict]:
+    """The label rows of a job's row, each with the job's point: its figures only if it succeeded."""
+    succeeded = row["state"] == "succeeded"
+    point = {"created_ms": row.get("created_ms"),
+             **{name: row.get(name) if succeeded else None for name in SERIES}}
+    return [{"tenant": row["tenant"], "key": key, "value": value, "job_id": row["id"], **point}
+            for key, value in (row.get("labels") or {}).items()]
 
 
 def _insert(dialect: str) -> Callable[..., Any]:
@@ -57,7 +85,9 @@ class Index:
         """The statements of :meth:`put_many`, made once: building them took as long as the write itself.
 
         One statement, many parameter sets: SQLAlchemy batches them into multi-row INSERTs itself
-        ("insertmanyvalues"), and compiles the statement once (its cache).
+        ("insertmanyvalues"), and compiles the statement once (its cache). The labels of a job not ended
+        are only ever added; those of an ended job take its point of the series (its figures), which the
+        job's row took too (a terminal row always replaces the one before).
         """
         statement = self.insert(jobs)
         changed = {name: statement.excluded[name] for name in JOB_COLUMNS if name not in ("tenant", "id")}
@@ -65,27 +95,60 @@ class Index:
         statement = statement.on_conflict_do_update(
             index_elements=["tenant", "id"], set_=changed,
             where=jobs.c.state.not_in(ENDED) | statement.excluded.state.in_(ENDED))
-        return statement, self.insert(job_labels).on_conflict_do_nothing()
+        labelled = self.insert(job_labels)
+        ended = labelled.on_conflict_do_update(index_elements=["tenant", "key", "value", "job_id"],
+                                               set_={name: labelled.excluded[name] for name in POINT})
+        return statement, labelled.on_conflict_do_nothing(), ended
 
     # writes ------------------------------------------------------------------------------------------
     def put(self, row: dict) -> None:
-        """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields)."""
-        self.put_many([row])
+        """Insert or update one job's row (see :mod:`services.jobs.index.rows` for its fields).
+
+        On PostgreSQL one statement in autocommit: the job's row, and its labels from the row written (a
+        ``WITH`` of the upsert, :meth:`_one`), one round trip to the server where a transaction of two
+        statements took four (bench/README.md).
+        """
+        if self.engine.dialect.name != "postgresql":
+            self.put_many([row])
+            return
+        with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.execute(self._one[row["state"] in TERMINAL], _values(row))
+
+    @cached_property
+    def _one(self) -> dict[bool, Any]:
+        """The statements of :meth:`put` on PostgreSQL, made once (by whether the row has ended): the
+        upsert of :attr:`_upserts` returning the row it wrote, and its labels (``json_each_text`` of its
+        ``labels``) with its point. An upsert refused (a late start after an end) returns no row and
+        adds no labels; its labels came with the job's first row."""
+        statement, _, _ = self._upserts
+        written = statement.values({name: bindparam(name, type_=jobs.c[name].type) for name in JOB_COLUMNS})
+        written = written.returning(jobs.c.tenant, jobs.c.id, jobs.c.state, jobs.c.labels,
+                                    *(jobs.c[name] for name in POINT)).cte("written")
+        pairs = func.json_each_text(written.c.labels).table_valued("key", "value").alias("label")
+        succeeded = written.c.state == "succeeded"
+        source = (select(written.c.tenant, pairs.c.key, pairs.c.value, written.c.id, written.c.created_ms,
+                         *(case((succeeded, written.c[name])) for name in SERIES))
+                  .select_from(written).join(pairs, true()))
+        names = ["tenant", "key", "value", "job_id", *POINT]
+        added = self.insert(job_labels).from_select(names, source)
+        taken = self.insert(job_labels).from_select(names, source)
+        return {False: added.on_conflict_do_nothing(),
+                True: taken.on_conflict_do_update(index_elements=["tenant", "key", "value", "job_id"],
+                                                  set_={name: taken.excluded[name] for name in POINT})}
 
     def put_many(self, rows: Sequence[dict], connection: Connection | None = None) -> None:
         """Upsert many job rows in chunks of :data:`CHUNK`, in one transaction."""
         if connection is None:
             with self.engine.begin() as connection:
                 return self.put_many(rows, connection)
-        statement, labelled = self._upserts
+        statement, added, taken = self._upserts
         for start in range(0, len(rows), CHUNK):
             chunk = rows[start:start + CHUNK]
-            connection.execute(statement, [{name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
-                                           for row in chunk])
-            labels = [{"tenant": row["tenant"], "key": key, "value": value, "job_id": row["id"]}
-                      for row in chunk for key, value in (row.get("labels") or {}).items()]
-            if labels:
-                connection.execute(labelled, labels)
+            connection.execute(statement, [_values(row) for row in chunk])
+            for ended, labelled in ((False, added), (True, taken)):
+                labels = [label for row in chunk if (row["state"] in TERMINAL) is ended for label in _labels(row)]
+                if labels:
+                    connection.execute(labelled, labels)
 
     def delete(self, tenant: str, job_id: str) -> None:
         """Remove a job's row and labels (a submit answered as refused leaves no row)."""
@@ -178,19 +241,39 @@ class Index:
               created_after: str | None = None, created_before: str | None = None, until_id: str | None = None,
               limit: int = 10_000) -> list[tuple]:
         """The series of one part number over the archive: ``(job id, created ms, figure, tolerance_lower,
-        tolerance_upper, min_share)`` of the tenant's succeeded jobs matching ``labels`` that have the
-        figure, the last ``limit`` of them (up to ``until_id`` inclusive, if given), oldest first.
-        ``figure`` is one of :data:`FIGURES`."""
+        tolerance_upper, min_share)`` of the tenant's succeeded jobs matching ``labels`` (at least one)
+        that have the figure, the last ``limit`` of them (up to ``until_id`` inclusive, if given), oldest
+        first. ``figure`` is one of :data:`FIGURES`."""
         if figure not in FIGURES:
             raise ValueError(f"figure: one of {', '.join(FIGURES)}, not {figure!r}")
-        columns = [jobs.c.id, jobs.c.created_ms, jobs.c[figure], *(jobs.c[name] for name in BAND)]
-        query = self._filtered(tenant, labels or {}, ("succeeded",), None, created_after, created_before, None,
-                               columns=columns, descending=True).where(jobs.c[figure].is_not(None))
+        items = list((labels or {}).items())
+        if not items:
+            raise ValueError("a trend is the series of a label: give at least one")
+        # one range of the first label's key, in id order, its points beside it (revision 0005): the
+        # figures are there for succeeded jobs only
+        series = job_labels
+        (key, value), others = items[0], items[1:]
+        query = (select(series.c.job_id, series.c.created_ms, series.c[figure], *(series.c[name] for name in BAND))
+                 .where(series.c.tenant == tenant, series.c.key == key, series.c.value == value,
+                        series.c[figure].is_not(None)))
+        for key, value in others:
+            other = job_labels.alias()
+            query = query.where(exists().where(other.c.tenant == tenant, other.c.key == key, other.c.value == value,
+                                               other.c.job_id == series.c.job_id))
+        after, before = to_ms(created_after), to_ms(created_before)
+        if after is not None:
+            query = query.where(series.c.job_id >= id_floor((after - SLACK_MS) / 1000), series.c.created_ms >= after)
+        if before is not None:
+            query = query.where(series.c.job_id < id_floor((before + SLACK_MS) / 1000), series.c.created_ms < before)
         if until_id is not None:
-            query = query.where(jobs.c.id <= until_id)
+            query = query.where(series.c.job_id <= until_id)
+        query = query.order_by(series.c.job_id.desc()).limit(limit)
         with self.engine.connect() as connection:
-            found = connection.execute(query.limit(limit)).all()
-        return [tuple(row) for row in reversed(found)]
+            # the driver's tuples as they are (these columns need no conversion): SQLAlchemy's rows cost
+            # more than the query (bench/README.md)
+            found = list(connection.execute(query).cursor.fetchall())
+        found.reverse()
+        return found
 
     def counts(self) -> dict[tuple[str, str], int]:
         """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
@@ -205,23 +288,21 @@ class Index:
         with self.engine.connect() as connection:
             return {(tenant, state): n for tenant, state, n in connection.execute(query)}
 
-    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor, columns=None,
-                  descending=False):
+    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor):
         unknown = set(states) - set(STATES)
         if unknown:
             raise ValueError(f"state: unknown state {sorted(unknown)[0]!r}")
-        columns = columns or [jobs]
         after, before = to_ms(created_after), to_ms(created_before)
         items = list(labels.items())
         if items:  # the first label's jobs are one range of the labels' key, in id order
             key, value = items[0]
             order = job_labels.c.job_id
-            query = (select(*columns).select_from(job_labels.join(jobs, and_(
+            query = (select(jobs).select_from(job_labels.join(jobs, and_(
                 jobs.c.tenant == job_labels.c.tenant, jobs.c.id == job_labels.c.job_id)))
                 .where(job_labels.c.tenant == tenant, job_labels.c.key == key, job_labels.c.value == value))
         else:
             order = jobs.c.id
-            query = select(*columns).where(jobs.c.tenant == tenant)
+            query = select(jobs).where(jobs.c.tenant == tenant)
         for key, value in items[1:]:
             other = job_labels.alias()
             query = query.where(exists().where(other.c.tenant == tenant, other.c.job_id == jobs.c.id,
@@ -236,7 +317,7 @@ class Index:
             query = query.where(jobs.c.state.in_(list(states)))
         if verdict is not None:
             query = query.where(jobs.c.passed.is_(verdict))
-        return query.order_by(order.desc() if descending else order)
+        return query.order_by(order)
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
         """``(tenant, id)`` of up to ``limit`` ended jobs, oldest end first, with a kind whose lifetime
