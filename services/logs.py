@@ -9,3 +9,16 @@ FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
 def configure_logging(level: int = logging.INFO) -> None:
     logging.basicConfig(level=level, format=FORMAT)
+
+
+def stacks_on_signal() -> None:
+    """``kill -USR2 <pid>`` then writes every thread's Python stack to the process's stderr (its log).
+
+    faulthandler writes from the signal itself, so a process whose main thread is stuck in C code (a
+    socket read, a lock, a compiled kernel) still says where it is. SIGUSR1 is taken: Celery's soft time
+    limit in pool children, its own thread dump in the parent.
+    """
+    import faulthandler
+    import signal
+
+    faulthandler.register(signal.SIGUSR2, all_threads=True)

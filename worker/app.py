@@ -49,9 +49,10 @@ def warm_up() -> None:
 
 def run_worker(concurrency: int | None = None) -> None:
     """``abstand worker``: consume jobs from ``ABSTAND_BROKER_URL`` with ``concurrency`` pool children."""
-    from services.logs import configure_logging
+    from services.logs import configure_logging, stacks_on_signal
 
     configure_logging()
+    stacks_on_signal()
     settings = get_settings()
     app = make_celery(settings)
     warm_up()

@@ -21,6 +21,7 @@ from services.jobs.live import LiveState, quietly
 from services.jobs.producer import RUN_JOB
 from services.jobs.runtime import Runtime
 from services.jobs.settings import Settings
+from services.logs import stacks_on_signal
 from services.presets import Preset
 
 from .split import SharedMeasure
@@ -118,6 +119,7 @@ def register(app: Celery) -> None:
         # in each pool child before its first task: a storage client takes a while to make, and a job's
         # time limit should not be spent on it
         app.abstand.forget_inherited()
+        stacks_on_signal()  # again in the child, whatever the pool did to its signals: `kill -USR2` shows a hung job
         try:
             app.abstand.store, app.abstand.live  # noqa: B018 - made on first use
         except Exception:  # noqa: BLE001 - the first job meets the same error, and reports it

@@ -6,6 +6,10 @@ workers and API on a queue of their own (see test_faults.py).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -137,8 +141,13 @@ def pytest_runtest_makereport(item, call):
     temporary folder may be gone by the time anyone looks."""
     report = yield
     if report.when == "call" and report.failed:
+        started = [proc for proc in getattr(item, "abstand_workers", ()) if proc.proc and proc.proc.poll() is None]
+        for proc in started:  # every thread's stack into its log (services.logs.stacks_on_signal)
+            with contextlib.suppress(OSError):
+                os.killpg(proc.proc.pid, signal.SIGUSR2)
+        time.sleep(1.0 if started else 0)
         for proc in getattr(item, "abstand_workers", ()):
-            report.sections.append((f"worker {proc.name}: the end of its log", proc.tail(60)))
+            report.sections.append((f"worker {proc.name}: the end of its log", proc.tail(150)))
     return report
 
 
