@@ -39,6 +39,9 @@ class IndexCache:
     def __init__(self, budget: int = DEFAULT_KEPT_BYTES):
         self.budget = int(budget)
         self._kept: OrderedDict[bytes, Any] = OrderedDict()
+        # digests of read-only arrays by identity: a streamed run queries one nominal chunk after chunk, and
+        # hashing the nominal again for every query is a share of the queries' time (bench/README.md)
+        self._digests: dict[int, tuple[weakref.ref, bytes]] = {}
         self._reset_threads()
         alive = weakref.ref(self)
 
@@ -57,11 +60,12 @@ class IndexCache:
     def tree(self, vertices: np.ndarray, faces: np.ndarray, signed: bool) -> tuple[BVH, tuple | None]:
         """The BVH over ``vertices[faces]`` (checked arrays) and, when ``signed``, its pseudonormals."""
 
-        return self._get(_key(b"bvh", vertices, faces), lambda previous: mesh_index(vertices, faces, signed, previous))
+        return self._get(self._key(b"bvh", vertices, faces),
+                         lambda previous: mesh_index(vertices, faces, signed, previous))
 
     def kd_tree(self, points: np.ndarray) -> cKDTree:
         """The kd-tree over ``points`` (a checked (M, 3) array)."""
-        return self._get(_key(b"kd", points), lambda previous: previous or cKDTree(points))
+        return self._get(self._key(b"kd", points), lambda previous: previous or cKDTree(points))
 
     def build_in_background(self, vertices: ArrayLike, faces: ArrayLike, signed: bool = False) -> Future:
         """Start building a mesh's index in a thread; a later query against the mesh uses it, waiting if need be.
@@ -86,6 +90,30 @@ class IndexCache:
 
     def __len__(self) -> int:
         return len(self._kept)
+
+    def _key(self, kind: bytes, *arrays: np.ndarray) -> bytes:
+        """What an index is kept by: its kind and the content (dtype, shape, bytes) of the arrays it is built from."""
+        digest = hashlib.blake2b(kind, digest_size=16)
+        for a in arrays:
+            digest.update(self._digest(a))
+        return digest.digest()
+
+    def _digest(self, a: np.ndarray) -> bytes:
+        """:func:`content_digest` of ``a``; remembered for an :func:`immutable` array while it lives (a
+        writeable one is hashed every time: it may have changed since)."""
+        if not immutable(a):
+            return content_digest(a)
+        kept = self._digests.get(id(a))
+        if kept is not None and kept[0]() is a:
+            return kept[1]
+        value = content_digest(a)
+        digests = self._digests
+
+        def forget(_: weakref.ref, key: int = id(a)) -> None:  # before its id can be another array's
+            digests.pop(key, None)
+
+        digests[id(a)] = (weakref.ref(a, forget), value)
+        return value
 
     def _get(self, key: bytes, build: Callable[[Any], Any]) -> Any:
         """``build(previous)`` for ``key``, where ``previous`` is what is kept for it (or None)."""
@@ -138,8 +166,20 @@ def _nbytes(value: Any) -> int:
     return sum(_nbytes(v) for v in vars(value).values()) if hasattr(value, "__dict__") else 0
 
 
-def _key(kind: bytes, *arrays: np.ndarray) -> bytes:
-    digest = hashlib.blake2b(kind, digest_size=16)
-    for a in arrays:
-        digest.update(np.ascontiguousarray(a).tobytes())
+def content_digest(a: np.ndarray) -> bytes:
+    """A 16-byte blake2b digest of the array's dtype, shape and bytes (C order)."""
+    digest = hashlib.blake2b(f"{a.dtype.str}{a.shape}".encode(), digest_size=16)
+    digest.update(np.ascontiguousarray(a).data)
     return digest.digest()
+
+
+def immutable(a: np.ndarray) -> bool:
+    """Whether nothing can write to ``a``'s memory short of making it writeable again: it and every array
+    it views are read-only, and the memory is numpy's own or an immutable ``bytes`` (loaded surfaces:
+    ``services.surface.load``)."""
+    base: object = a
+    while isinstance(base, np.ndarray):
+        if base.flags.writeable:
+            return False
+        base = base.base
+    return base is None or isinstance(base, bytes)

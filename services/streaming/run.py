@@ -38,6 +38,7 @@ from services.boundaries import on_surface_tolerance
 from services.certify import direction_bounds, plain_reason
 from services.distance.engine import DistanceResult
 from services.distance.intersections import self_intersections
+from services.distance.morton import bounds
 from services.errors import AbstandInputError
 from services.media import content_type
 from services.picture.export import LEGEND
@@ -194,7 +195,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
         chunks += 1
         if factor != 1.0:  # into the reference's unit, as convert_units scales a whole cloud
             chunk = dataclasses.replace(chunk, points=chunk.points * factor)
-        low, high = np.minimum(low, chunk.points.min(axis=0)), np.maximum(high, chunk.points.max(axis=0))
+        low, high = _widened(low, high, chunk.points)
         normals_seen |= chunk.normals is not None
         attributes |= {name for name in ("colors", "intensity") if getattr(chunk, name) is not None}
         pick: slice | np.ndarray = slice(None)
@@ -385,8 +386,16 @@ def _selection(source: PointSource, count: int, seed: int,
 def _bbox(source: PointSource, chunk_size: int) -> tuple[np.ndarray, np.ndarray]:
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
     for chunk in source.chunks(chunk_size):
-        low, high = np.minimum(low, chunk.points.min(axis=0)), np.maximum(high, chunk.points.max(axis=0))
+        low, high = _widened(low, high, chunk.points)
     return low, high
+
+
+def _widened(low: np.ndarray, high: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box (low, high) widened to hold (N, 3) ``points``."""
+    if not len(points):
+        return low, high
+    lo, hi = bounds(points)
+    return np.minimum(low, lo), np.maximum(high, hi)
 
 
 def _hash_in_background(path: str) -> Callable[[], str]:
