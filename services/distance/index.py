@@ -42,6 +42,7 @@ class IndexCache:
         # digests of read-only arrays by identity: a streamed run queries one nominal chunk after chunk, and
         # hashing the nominal again for every query is a share of the queries' time (bench/README.md)
         self._digests: dict[int, tuple[weakref.ref, bytes]] = {}
+        self._found: dict[bytes, dict[Any, Any]] = {}  # per kept mesh index: what was worked out from it
         self._reset_threads()
         alive = weakref.ref(self)
 
@@ -67,6 +68,22 @@ class IndexCache:
         """The kd-tree over ``points`` (a checked (M, 3) array)."""
         return self._get(self._key(b"kd", points), lambda previous: previous or cKDTree(points))
 
+    def remembered(self, vertices: np.ndarray, faces: np.ndarray, name: Any, work: Callable[[], Any]) -> Any:
+        """``work()``, or what it returned before for a mesh with this content: kept as long as the mesh's
+        index is kept (a worker compares job after job against one nominal; the self-intersection check of
+        a signed run's target is such work). ``name`` (hashable) says which work, with its parameters; the
+        result is shared between callers, so it must not be changed."""
+        key = self._key(b"bvh", vertices, faces)
+        with self._lock:
+            found = self._found.get(key, {})
+            if name in found:
+                return found[name]
+        value = work()
+        with self._lock:
+            if key in self._kept:  # else the index is gone (evicted, or never built): so is what follows from it
+                self._found.setdefault(key, {})[name] = value
+        return value
+
     def build_in_background(self, vertices: ArrayLike, faces: ArrayLike, signed: bool = False) -> Future:
         """Start building a mesh's index in a thread; a later query against the mesh uses it, waiting if need be.
 
@@ -87,6 +104,7 @@ class IndexCache:
         """Drop every kept index (a benchmark that times the index build with the queries calls this first)."""
         with self._lock:
             self._kept.clear()
+            self._found.clear()
 
     def __len__(self) -> int:
         return len(self._kept)
@@ -140,7 +158,7 @@ class IndexCache:
         with self._lock:
             self._kept[key] = value
             while len(self._kept) > 1 and sum(_nbytes(v) for v in self._kept.values()) > self.budget:
-                self._kept.popitem(last=False)
+                self._found.pop(self._kept.popitem(last=False)[0], None)
             del self._building[key]
         pending.set_result(None)
         return value

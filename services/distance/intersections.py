@@ -42,7 +42,7 @@ TESTS_PER_FACE = 64  # the default max_tests is this many per face: clean meshes
 EXAMPLES = 5
 
 
-@dataclass
+@dataclass(frozen=True)
 class SelfIntersections:
     """What :func:`self_intersections` found.
 
@@ -84,21 +84,30 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray, *, limit: int = 
     max_tests : int, optional
         Stop after this many exact triangle-pair tests (``capped``); default ``TESTS_PER_FACE * F``.
     index : IndexCache, optional
-        Where the mesh's BVH is kept (the engine's, so that a target's tree is built once); default: build one.
+        Where the mesh's BVH is kept (the engine's, so that a target's tree is built once), and with it this
+        result (a mesh with the same content and the same limits is not searched again); default: build one.
     """
     v, f = checked_mesh(vertices, faces)
     if len(f) < 2:
         return SelfIntersections(0, False, np.zeros((0, 2), np.int64), 0)
+    budget = TESTS_PER_FACE * len(f) if max_tests is None else int(max_tests)
+    if index is None:
+        return _search(v, f, int(limit), budget, None)
+    return index.remembered(v, f, ("self_intersections", int(limit), budget),
+                            lambda: _search(v, f, int(limit), budget, index))
+
+
+def _search(v: np.ndarray, f: np.ndarray, limit: int, budget: int, index: IndexCache | None) -> SelfIntersections:
     tree: BVH = index.tree(v, f, signed=False)[0] if index is not None else build_bvh(v, f)
     corner = first_occurrences(v + 0.0)[1][f[tree.order]]  # corners by position (-0.0 == 0.0), tree order
     corners = tree.tri[:, :9].reshape(-1, 3, 3)
     boxes = np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)
-    budget = TESTS_PER_FACE * len(f) if max_tests is None else int(max_tests)
-    out = np.empty((max(int(limit), 0), 2), np.int64)
+    out = np.empty((max(limit, 0), 2), np.int64)
     found, tests, capped = _traverse(tree.box, tree.right, tree.start, tree.count, tree.tri, boxes, corner,
                                      tree.depth, out, budget)
     pairs = np.sort(tree.order[out[:found]], axis=1)
     pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    pairs.flags.writeable = False  # an IndexCache shares the result between runs
     return SelfIntersections(int(found), bool(capped), pairs, int(tests))
 
 

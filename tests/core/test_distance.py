@@ -230,6 +230,24 @@ def test_morton_order_is_a_permutation_that_keeps_neighbours_together():
     assert step < 0.3 * np.linalg.norm(np.diff(points, axis=0), axis=1).mean()
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 1000, 70_000])
+def test_morton_order_is_the_order_of_code_then_index_and_the_box_is_numpys(n):
+    """The radix sort gives the permutation of the pairs (Z-order code, index) that a lexicographic sort
+    gives, on points with many equal codes (rounded, repeated) and distinct ones; the compiled box is
+    ``min``/``max`` along the rows."""
+    from services.distance.morton import bounds, morton_codes, morton_order
+
+    rng = np.random.default_rng(n)
+    for points in (rng.normal(size=(n, 3)) * 100, np.round(rng.normal(size=(n, 3)), 1), np.ones((n, 3))):
+        lo, hi = bounds(points)
+        np.testing.assert_array_equal(lo, points.min(axis=0))
+        np.testing.assert_array_equal(hi, points.max(axis=0))
+        extent = float((hi - lo).max())
+        codes = morton_codes(points, lo, 1023.0 / extent if extent > 0 else 0.0)
+        assert codes.min() >= 0 and codes.max() < 2**30
+        np.testing.assert_array_equal(morton_order(points), np.lexsort((np.arange(n), codes)))
+
+
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), shift=st.floats(-1e3, 1e3))
 def test_rigid_motion_of_mesh_and_queries_changes_no_distance(seed, shift):

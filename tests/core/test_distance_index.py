@@ -149,3 +149,45 @@ def test_a_query_without_a_cache_keeps_nothing_and_gives_the_same_rows(builds, c
     for field in ("distance", "closest", "index"):
         assert np.array_equal(getattr(alone, field), getattr(kept, field))
         assert np.array_equal(getattr(kept, field), getattr(again, field))
+
+
+def _frozen(a):
+    a = np.array(a)
+    a.flags.writeable = False
+    return a
+
+
+def test_a_read_only_mesh_is_hashed_once_a_writeable_one_every_query(monkeypatch, builds, cache):
+    """The index is found by content; a loaded (read-only) mesh's digest is remembered, a writeable one's is
+    not, so that a writeable mesh changed in place gets an index of its own."""
+    hashed = []
+    real = distance.content_digest
+    monkeypatch.setattr(distance, "content_digest", lambda a: hashed.append(a.shape) or real(a))
+    v, f = sphere(2)
+    frozen_v, frozen_f = _frozen(v), _frozen(f)
+    assert distance.immutable(frozen_v) and not distance.immutable(v)
+    assert distance.immutable(frozen_v[:5])  # a view of it, read-only too
+    writeable_view = np.array(v)[:]
+    writeable_view.flags.writeable = False  # read-only, but its base can still be written through
+    assert not distance.immutable(writeable_view)
+    fresh = surface_distances(queries(), v, f)
+    for _ in range(3):
+        result = surface_distances(queries(), frozen_v, frozen_f, index=cache)
+        assert np.array_equal(result.distance, fresh.distance)
+    assert len(hashed) == 2 and len(builds) == 2  # one build for the call without a cache, one for the cache
+    moved = np.array(v)
+    surface_distances(queries(), moved, f, index=cache)  # same content: the frozen mesh's index
+    assert len(builds) == 2 and len(hashed) == 4
+    moved += 0.5  # the same array, changed: hashed again, so another index
+    shifted = surface_distances(queries(), moved, f, index=cache)
+    assert len(builds) == 3
+    assert np.array_equal(shifted.distance, surface_distances(queries(), v + 0.5, f).distance)
+
+
+def test_a_remembered_digest_is_forgotten_with_its_array(cache):
+    v, f = sphere(1)
+    frozen_v, frozen_f = _frozen(v), _frozen(f)
+    cache.tree(frozen_v, frozen_f, False)
+    assert len(cache._digests) == 2
+    del frozen_v
+    assert len(cache._digests) == 1  # an id numpy may give another array next is not kept

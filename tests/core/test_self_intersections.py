@@ -153,3 +153,27 @@ def test_unsigned_runs_do_not_look_and_clean_targets_do_not_warn(tmp_path, signe
     else:
         assert reports == [None, None] and "self_intersections" not in timings
     assert not any("intersect each other" in w for w in comparison.warnings)
+
+
+def test_an_index_cache_remembers_the_result_while_it_keeps_the_mesh_index(monkeypatch):
+    """A worker checks one nominal job after job: with the same IndexCache the search runs once per mesh
+    content and limits, and again once the index is dropped."""
+    from services.distance import intersections
+    from services.distance.index import IndexCache
+
+    searches = []
+    real = intersections._traverse
+    monkeypatch.setattr(intersections, "_traverse", lambda *a: searches.append(1) or real(*a))
+    v, f = _two_cubes()
+    cache = IndexCache()
+    first = self_intersections(v, f, index=cache)
+    assert self_intersections(v.copy(), f.copy(), index=cache) is first and len(searches) == 1
+    alone = self_intersections(v, f)  # the same as found without a cache
+    assert (first.count, first.capped, first.tests) == (alone.count, alone.capped, alone.tests)
+    assert np.array_equal(first.pairs, alone.pairs)
+    capped = self_intersections(v, f, index=cache, limit=2)
+    assert len(searches) == 3 and capped.capped and capped.count == 2  # other limits: another search
+    cache.clear()
+    assert self_intersections(v, f, index=cache).count == first.count and len(searches) == 4
+    with pytest.raises(ValueError):
+        first.pairs[0, 0] = 0  # shared between runs: read-only
