@@ -55,7 +55,7 @@ def main() -> None:
         for _ in range(args.rounds):
             marks: dict[float, tuple[float, float]] = {}
 
-            def progress(stage: str, fraction: float) -> None:
+            def progress(stage: str, fraction: float, marks: dict = marks) -> None:
                 if stage == "distances" and fraction in (0.0, 1.0) and fraction not in marks:
                     marks[fraction] = (time.perf_counter(), time.process_time())
 
