@@ -41,7 +41,7 @@ import numpy as np
 from services.alignment.analysis import held_step
 from services.alignment.kernels import normal_equations, place, tangent_planes
 from services.alignment.rigid import AXES, about_centre, apply, compose, rotation_matrix, rotation_vector
-from services.distance.engine import processing_order, surface_distances
+from services.distance.engine import BLOCK, DistanceResult, processing_order, surface_distances
 from services.distance.index import IndexCache, mesh_index
 
 FIRST = 4096  # points of the first subsample
@@ -50,6 +50,11 @@ GROWTH = 8  # how much the subsample grows at each level
 # pose is then known to the statistical precision of its points, and further passes would not improve it
 PRECISION = 1.0
 GROW_AT = 2.0  # a subsample (not yet all points) grows once the steps to come are within this many PRECISION
+# adaptive trim: residuals beyond CUTOFF robust standard deviations are left out (3: a normal residual is
+# within it with probability 0.997, so the noise's tails stay in while outliers and a fixture's points go)
+CUTOFF = 3.0
+MAD_SCALE = 1.482602218505602  # 1 / Phi^-1(3/4): the standard deviation of a normal from its median |r|
+TRIM_MODES = ("fixed", "adaptive")
 EDGE = 1e-9  # |cos| between (p - q) / |p - q| and the face normal below 1 - EDGE: q is on an edge or a vertex
 
 
@@ -114,7 +119,7 @@ def free_mask(locked) -> np.ndarray:
 def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, start: np.ndarray,
              centre: np.ndarray, diagonal: float, trim: float = 0.0, locked=(), max_iterations: int = 100,
              tolerance: float = 1e-9, index: IndexCache | Pinned | None = None, normals: np.ndarray | None = None,
-             first: int = FIRST, seed: int = 0, precision: float | None = None) -> Fit:
+             first: int = FIRST, seed: int = 0, precision: float | None = None, trim_mode: str = "fixed") -> Fit:
     """Move ``points`` (actual coordinates) onto the mesh; returns the pose actual -> reference.
 
     Parameters
@@ -124,7 +129,8 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
     start : (4, 4) float, the start pose
     centre : (3,) float, the rotation centre (reference frame; :mod:`services.alignment.rigid`)
     diagonal : float, the reference's bounding-box diagonal: ``tolerance`` is a fraction of it
-    trim : float in [0, 0.5], fraction of the worst residuals left out in each iteration
+    trim : float in [0, 0.5], fraction of the worst residuals left out in each iteration (with ``trim_mode``
+        "adaptive": at most that fraction, see :func:`trimmed`)
     locked : names of ``AXES`` held at the start pose
     max_iterations : int, iterations in all (every subsample level together)
     tolerance : float, converged when a step moves no point by more than ``tolerance * diagonal``
@@ -135,67 +141,159 @@ def best_fit(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, sta
         many standard deviations of the pose (``sqrt(x^T H x / sigma^2)``; see the module's docstring):
         further steps would move the pose by less than its own uncertainty. None: only ``tolerance`` ends
         the fit (exact copies have no uncertainty anyway)
+    trim_mode : "fixed" or "adaptive", how ``trim`` is read (:func:`trimmed`)
+    """
+    return best_fits(points, vertices, faces, starts=[start], centre=centre, diagonal=diagonal, trim=trim,
+                     locked=locked, max_iterations=max_iterations, tolerance=tolerance, index=index,
+                     normals=normals, first=first, seed=seed, precision=precision, trim_mode=trim_mode)[0]
+
+
+def best_fits(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, starts: list[np.ndarray],
+              centre: np.ndarray, diagonal: float, trim: float = 0.0, locked=(), max_iterations: int = 100,
+              tolerance: float = 1e-9, index: IndexCache | Pinned | None = None, normals: np.ndarray | None = None,
+              first: int = FIRST, seed: int = 0, precision: float | None = None,
+              trim_mode: str = "fixed") -> list[Fit]:
+    """:func:`best_fit` from each of ``starts`` (the same points and settings), run in lockstep: one engine
+    call per iteration measures the points of every fit still running.
+
+    Each fit is bit for bit what :func:`best_fit` from its start gives: each fit's points take whole blocks
+    of the engine's processing (``BLOCK``; :func:`services.distance.engine.processing_order`), so sharing a
+    call changes none of its rows. Returns one :class:`Fit` per start, in their order.
     """
     unknown = set(locked) - set(AXES)
     if unknown:
         raise ValueError(f"unknown locked axes {sorted(unknown)}")
-    free = free_mask(locked)
-    index = index if isinstance(index, Pinned) else Pinned(vertices, faces, index)
-    n_points = len(points)
-    fn = face_normals(vertices, faces) if normals is None else normals
-    order = np.random.default_rng(seed).permutation(n_points)
-    scale = max(diagonal / 2.0, 1e-300)
-    rotations_locked = not free[:3].all()
-    r, t = np.eye(3), np.zeros(3)
-    m = min(n_points, max(first, 1))
-    base = _level(start, points, order, m)
-    iterations, converged = 0, False
-    hessian, sigma2, rms, kept_fraction = np.zeros((6, 6)), 0.0, math.nan, 0.0
-    weak = np.zeros((6, 0))
-    lever, p = np.empty_like(base), np.empty_like(base)
-    reach = _reach(base, centre)  # a turn keeps the points' distances from the centre: once per subsample
-    last = math.inf  # the previous step in standard deviations (inf: none yet on this subsample)
-    while iterations < max_iterations:
-        iterations += 1
-        place(base, r, centre, t, lever, p)
-        # the engine asks its index for tree() alone: the pinned one answers it without hashing the mesh
-        found = surface_distances(p, vertices, faces, index=cast(IndexCache, index), ordered=True)
-        normal, residual = np.empty_like(p), np.empty(m)
-        tangent_planes(p, found.closest, found.distance, found.index, fn, 1e-12 * diagonal, EDGE, normal, residual)
-        keep = _trimmed(residual, trim)
-        hessian, gradient, squares = normal_equations(lever, normal, residual, keep, scale)
-        step, weak = held_step(hessian, gradient, free)
-        dof = int(free.sum()) - weak.shape[1]
-        sigma2 = squares / max(len(keep) - dof, 1)
-        rms = math.sqrt(squares / len(keep)) if len(keep) else math.nan
-        kept_fraction = len(keep) / max(m, 1)
-        w, v = step[:3] / scale, step[3:]
-        moved = float(np.linalg.norm(w)) * reach + float(np.linalg.norm(v))
+    if trim_mode not in TRIM_MODES:
+        raise ValueError(f"unknown trim_mode {trim_mode!r}")
+    pinned = index if isinstance(index, Pinned) else Pinned(vertices, faces, index)
+    problem = _Problem(points, vertices, faces, face_normals(vertices, faces) if normals is None else normals,
+                       np.asarray(centre, dtype=float), diagonal, trim, trim_mode == "adaptive", free_mask(locked),
+                       max_iterations, tolerance, precision, np.random.default_rng(seed).permutation(len(points)))
+    runs = [_Run(problem, np.asarray(s, dtype=float), min(len(points), max(first, 1))) for s in starts]
+    while True:
+        active = [run for run in runs if not run.done]
+        if not active:
+            break
+        for run, found in zip(active, _measure([run.queries() for run in active], vertices, faces, pinned)):
+            run.take(found)
+    return [run.fit() for run in runs]
+
+
+@dataclass
+class _Problem:
+    """What every fit of one :func:`best_fits` call shares."""
+
+    points: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    centre: np.ndarray
+    diagonal: float
+    trim: float
+    adaptive: bool
+    free: np.ndarray
+    max_iterations: int
+    tolerance: float
+    precision: float | None
+    order: np.ndarray
+
+
+class _Run:
+    """One fit's state between iterations: :meth:`queries` gives the points to measure at the current pose,
+    :meth:`take` their closest points, which make one Gauss-Newton step (and maybe a larger subsample)."""
+
+    def __init__(self, problem: _Problem, start: np.ndarray, m: int):
+        self.problem, self.start = problem, start
+        self.scale = max(problem.diagonal / 2.0, 1e-300)
+        self.r, self.t = np.eye(3), np.zeros(3)
+        self.iterations, self.converged, self.done = 0, False, problem.max_iterations < 1
+        self.hessian, self.sigma2, self.rms, self.kept_fraction = np.zeros((6, 6)), 0.0, math.nan, 0.0
+        self.weak = np.zeros((6, 0))
+        self._grow_to(m)
+
+    def _grow_to(self, m: int) -> None:
+        self.m = m
+        self.base = _level(self.start, self.problem.points, self.problem.order, m)
+        self.lever, self.p = np.empty_like(self.base), np.empty_like(self.base)
+        # a turn keeps the points' distances from the centre: once per subsample
+        self.reach = _reach(self.base, self.problem.centre)
+        self.last = math.inf  # the previous step in standard deviations (inf: none yet on this subsample)
+
+    def queries(self) -> np.ndarray:
+        """(m, 3) the subsample at the current pose, in the engine's processing order."""
+        place(self.base, self.r, self.problem.centre, self.t, self.lever, self.p)
+        return self.p
+
+    def take(self, found: DistanceResult) -> None:
+        """One iteration from the closest points of :meth:`queries`' points."""
+        pr, m = self.problem, self.m
+        self.iterations += 1
+        normal, residual = np.empty_like(self.p), np.empty(m)
+        tangent_planes(self.p, found.closest, found.distance, found.index, pr.normals, 1e-12 * pr.diagonal, EDGE,
+                       normal, residual)
+        keep = trimmed(residual, pr.trim, pr.adaptive)
+        self.hessian, gradient, squares = normal_equations(self.lever, normal, residual, keep, self.scale)
+        step, self.weak = held_step(self.hessian, gradient, pr.free)
+        dof = int(pr.free.sum()) - self.weak.shape[1]
+        self.sigma2 = squares / max(len(keep) - dof, 1)
+        self.rms = math.sqrt(squares / len(keep)) if len(keep) else math.nan
+        self.kept_fraction = len(keep) / max(m, 1)
+        w, v = step[:3] / self.scale, step[3:]
+        moved = float(np.linalg.norm(w)) * self.reach + float(np.linalg.norm(v))
         # the step in standard deviations of the pose this subsample determines (inf without residuals)
-        deviations = math.sqrt(float(step @ hessian @ step) / sigma2) if sigma2 > 0 else math.inf
-        r = rotation_matrix(w) @ r
-        if rotations_locked:  # held components of the rotation vector stay zero (exactly)
-            rv = rotation_vector(r)
-            rv[~free[:3]] = 0.0
-            r = rotation_matrix(rv)
-        t = t + v
+        deviations = math.sqrt(float(step @ self.hessian @ step) / self.sigma2) if self.sigma2 > 0 else math.inf
+        self.r = rotation_matrix(w) @ self.r
+        if not pr.free[:3].all():  # held components of the rotation vector stay zero (exactly)
+            rv = rotation_vector(self.r)
+            rv[~pr.free[:3]] = 0.0
+            self.r = rotation_matrix(rv)
+        self.t = self.t + v
         # with a steady contraction rho the steps still to come add up to rho / (1 - rho) of this one
+        last = self.last
         rho = deviations / last if 0.0 < last < math.inf and deviations < last else math.nan
         remaining = deviations * rho / (1.0 - rho) if rho == rho else deviations
-        last = deviations
+        self.last = deviations
+        still = moved <= pr.tolerance * pr.diagonal
+        n_points = len(pr.points)
         if m == n_points:
-            if moved <= tolerance * diagonal or (precision is not None and remaining <= precision):
-                converged = True
-                break
-        elif moved <= tolerance * diagonal or (precision is not None and remaining <= GROW_AT * precision) or (
-                precision is None and moved <= rms / math.sqrt(m)):
-            last = math.inf  # a new subsample: its first step has no contraction to go by
-            m = min(n_points, m * GROWTH)
-            base = _level(start, points, order, m)
-            lever, p = np.empty_like(base), np.empty_like(base)
-            reach = _reach(base, centre)
-    transform = compose(about_centre(r, t, centre), start)
-    return Fit(transform, iterations, converged, rms, kept_fraction, hessian, sigma2, scale, free, weak)
+            if still or (pr.precision is not None and remaining <= pr.precision):
+                self.converged = self.done = True
+        elif still or (pr.precision is not None and remaining <= GROW_AT * pr.precision) or (
+                pr.precision is None and moved <= self.rms / math.sqrt(m)):
+            self._grow_to(min(n_points, m * GROWTH))  # a new subsample: its first step has no contraction
+        if self.iterations >= pr.max_iterations:
+            self.done = True
+
+    def fit(self) -> Fit:
+        transform = compose(about_centre(self.r, self.t, self.problem.centre), self.start)
+        return Fit(transform, self.iterations, self.converged, self.rms, self.kept_fraction, self.hessian,
+                   self.sigma2, self.scale, self.problem.free, self.weak)
+
+
+def _measure(queries: list[np.ndarray], vertices: np.ndarray, faces: np.ndarray,
+             index: Pinned) -> list[DistanceResult]:
+    """The engine's exact closest points of each array of ``queries`` (each in processing order), in one
+    call: each array padded to whole ``BLOCK`` s with copies of its last point, so its rows are the ones a
+    call of its own gives."""
+    # the engine asks its index for tree() alone: the pinned one answers it without hashing the mesh
+    cache = cast(IndexCache, index)
+    if len(queries) == 1:
+        return [surface_distances(queries[0], vertices, faces, index=cache, ordered=True)]
+    sizes = [len(q) for q in queries]
+    slots = [-(-size // BLOCK) * BLOCK for size in sizes]
+    joined = np.empty((sum(slots), 3))
+    at = 0
+    for q, size, slot in zip(queries, sizes, slots):
+        joined[at : at + size] = q
+        joined[at + size : at + slot] = q[size - 1] if size else 0.0
+        at += slot
+    found = surface_distances(joined, vertices, faces, index=cache, ordered=True)
+    out, at = [], 0
+    for size, slot in zip(sizes, slots):
+        part = slice(at, at + size)
+        out.append(DistanceResult(found.distance[part], found.closest[part], found.index[part]))
+        at += slot
+    return out
 
 
 def _level(start: np.ndarray, points: np.ndarray, order: np.ndarray, m: int) -> np.ndarray:
@@ -210,10 +308,21 @@ def _reach(base: np.ndarray, centre: np.ndarray) -> float:
     return float(np.sqrt(((base - centre) ** 2).sum(axis=1).max())) if len(base) else 0.0
 
 
-def _trimmed(residual: np.ndarray, trim: float) -> np.ndarray:
-    """Indices of the ``1 - trim`` fraction of residuals smallest in magnitude."""
+def trimmed(residual: np.ndarray, trim: float, adaptive: bool = False) -> np.ndarray:
+    """Indices of the residuals a step uses.
+
+    Fixed: the ``1 - trim`` fraction smallest in magnitude. Adaptive: those within ``CUTOFF`` robust
+    standard deviations (``MAD_SCALE`` times the median ``|residual|``, the normal distribution's scale from
+    its median absolute deviation about the fit's zero), unless that leaves out more than the ``trim``
+    fraction: then the fixed rule (``trim`` is the most ever left out).
+    """
     n = len(residual)
     k = n - int(math.floor(trim * n))
+    if adaptive and n:
+        magnitude = np.abs(residual)
+        within = np.flatnonzero(magnitude <= CUTOFF * MAD_SCALE * float(np.median(magnitude)))
+        if len(within) >= k:
+            return within
     if k >= n:
         return np.arange(n)
     return np.argpartition(np.abs(residual), k - 1)[:k]

@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from services.alignment.fit import Pinned, best_fit, face_normals
+from services.alignment.fit import FIRST, Pinned, best_fits, face_normals
 from services.alignment.rigid import pose
 from services.distance.index import IndexCache
 
@@ -118,21 +118,15 @@ def initial_pose(points: np.ndarray, actual_moments: tuple[np.ndarray, np.ndarra
     index = index if isinstance(index, Pinned) else Pinned(vertices, faces, index)
     trim_coarse = max(trim, 0.1)  # a candidate's fit: partial overlap is the rule, not the exception
 
-    def refine(start, count, iterations):
-        some = _subsample(points, count)
-        fit = best_fit(some, vertices, faces, start=start, centre=centre, diagonal=diagonal, trim=trim_coarse,
-                       max_iterations=iterations, tolerance=1e-6, index=index, normals=normals, first=len(some))
-        return fit.rms, fit.transform
+    def fits(some, starts, iterations, first):  # in lockstep: one engine call per iteration for all
+        return best_fits(some, vertices, faces, starts=starts, centre=centre, diagonal=diagonal, trim=trim_coarse,
+                         max_iterations=iterations, tolerance=1e-6, index=index, normals=normals, first=first)
 
-    sub = _subsample(points, COARSE_POINTS)
-    coarse = []
-    for start in candidates:
-        fit = best_fit(sub, vertices, faces, start=start, centre=centre, diagonal=diagonal, trim=trim_coarse,
-                       max_iterations=COARSE_ITERATIONS, tolerance=1e-6, index=index, normals=normals)
-        coarse.append((fit.rms, fit.transform))
-    coarse.sort(key=lambda item: item[0])
-    finalists = [refine(transform, FINE_POINTS, FINE_ITERATIONS) for _, transform in coarse[:FINAL_CANDIDATES]]
-    return min(finalists, key=lambda item: item[0])[1]
+    coarse = fits(_subsample(points, COARSE_POINTS), candidates, COARSE_ITERATIONS, FIRST)
+    ranked = sorted(range(len(coarse)), key=lambda i: coarse[i].rms)  # stable: ties keep the candidates' order
+    some = _subsample(points, FINE_POINTS)
+    finalists = fits(some, [coarse[i].transform for i in ranked[:FINAL_CANDIDATES]], FINE_ITERATIONS, len(some))
+    return min(finalists, key=lambda fit: fit.rms).transform
 
 
 def _subsample(points: np.ndarray, count: int) -> np.ndarray:
