@@ -161,6 +161,10 @@ class Alignment(_Section):
         "axes (rotations turn about that centre).")
     trim: float = Field(0.0, ge=0.0, le=0.5, description="Fraction of the worst residuals left out in each "
                         "iteration (partial scans, outliers).")
+    trim_mode: Literal["fixed", "adaptive"] = Field(
+        "fixed", description="How alignment.trim is read: fixed (exactly that fraction of the worst residuals "
+        "left out) or adaptive (the residuals beyond 3 robust standard deviations, from their median absolute "
+        "value, left out, but never more than the fraction alignment.trim).")
     max_iterations: int = Field(100, ge=1, le=10_000, description="Iterations of best_fit in all.")
     tolerance: float = Field(1e-9, gt=0.0, lt=1.0, description="best_fit has converged when a step moves no "
                              "point by more than this fraction of the reference's bounding-box diagonal.")

@@ -94,7 +94,8 @@ def align(reference: Surface, actual: Surface, settings, *, index: IndexCache | 
                              diagonal=diagonal, centre=centre, trim=settings.trim, index=pinned)
     fit = best_fit(points, reference.vertices, reference.faces, start=start, centre=centre, diagonal=diagonal,
                    trim=settings.trim, locked=settings.locked, max_iterations=settings.max_iterations,
-                   tolerance=settings.tolerance, index=pinned, normals=normals, seed=seed, precision=PRECISION)
+                   tolerance=settings.tolerance, index=pinned, normals=normals, seed=seed, precision=PRECISION,
+                   trim_mode=settings.trim_mode)
     return moved(actual, fit.transform), block(
         "best_fit", fit.transform, iterations=fit.iterations, converged=fit.converged, rms=fit.rms,
         inliers=fit.inliers, unconstrained=name_directions(fit.weak),

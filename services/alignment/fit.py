@@ -55,6 +55,7 @@ GROW_AT = 2.0  # a subsample (not yet all points) grows once the steps to come a
 CUTOFF = 3.0
 MAD_SCALE = 1.482602218505602  # 1 / Phi^-1(3/4): the standard deviation of a normal from its median |r|
 TRIM_MODES = ("fixed", "adaptive")
+STALLED = 0.1  # best_fits' prune: a fit whose RMS fell by less than this fraction in an iteration has stalled
 EDGE = 1e-9  # |cos| between (p - q) / |p - q| and the face normal below 1 - EDGE: q is on an edge or a vertex
 
 
@@ -152,13 +153,18 @@ def best_fits(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, st
               centre: np.ndarray, diagonal: float, trim: float = 0.0, locked=(), max_iterations: int = 100,
               tolerance: float = 1e-9, index: IndexCache | Pinned | None = None, normals: np.ndarray | None = None,
               first: int = FIRST, seed: int = 0, precision: float | None = None,
-              trim_mode: str = "fixed") -> list[Fit]:
+              trim_mode: str = "fixed", prune: float | None = None) -> list[Fit]:
     """:func:`best_fit` from each of ``starts`` (the same points and settings), run in lockstep: one engine
     call per iteration measures the points of every fit still running.
 
     Each fit is bit for bit what :func:`best_fit` from its start gives: each fit's points take whole blocks
     of the engine's processing (``BLOCK``; :func:`services.distance.engine.processing_order`), so sharing a
     call changes none of its rows. Returns one :class:`Fit` per start, in their order.
+
+    ``prune``: a ratio; after each iteration a fit whose RMS is more than ``prune`` times the lowest of all
+    fits and fell by less than ``STALLED`` of itself in its last iteration is stopped where it is (not
+    converged). For choosing the best start: such a fit would need many more iterations to come level.
+    None: every fit runs to its own end.
     """
     unknown = set(locked) - set(AXES)
     if unknown:
@@ -176,6 +182,12 @@ def best_fits(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, st
             break
         for run, found in zip(active, _measure([run.queries() for run in active], vertices, faces, pinned)):
             run.take(found)
+        if prune is not None:
+            best = min((run.rms for run in runs if run.rms == run.rms), default=math.nan)
+            for run in active:
+                # far worse than the best and hardly improving: it will not catch up in the iterations left
+                if not run.done and run.rms > prune * best and run.rms > (1.0 - STALLED) * run.previous_rms:
+                    run.done = True
     return [run.fit() for run in runs]
 
 
@@ -208,6 +220,7 @@ class _Run:
         self.r, self.t = np.eye(3), np.zeros(3)
         self.iterations, self.converged, self.done = 0, False, problem.max_iterations < 1
         self.hessian, self.sigma2, self.rms, self.kept_fraction = np.zeros((6, 6)), 0.0, math.nan, 0.0
+        self.previous_rms = math.inf  # the rms of the iteration before the last
         self.weak = np.zeros((6, 0))
         self._grow_to(m)
 
@@ -236,6 +249,7 @@ class _Run:
         step, self.weak = held_step(self.hessian, gradient, pr.free)
         dof = int(pr.free.sum()) - self.weak.shape[1]
         self.sigma2 = squares / max(len(keep) - dof, 1)
+        self.previous_rms = self.rms
         self.rms = math.sqrt(squares / len(keep)) if len(keep) else math.nan
         self.kept_fraction = len(keep) / max(m, 1)
         w, v = step[:3] / self.scale, step[3:]

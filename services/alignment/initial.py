@@ -44,6 +44,7 @@ COARSE_ITERATIONS = 10
 FINAL_CANDIDATES = 3  # best candidates refined further before choosing
 FINE_POINTS = 4096
 FINE_ITERATIONS = 30
+PRUNE = 4.0  # a finalist whose RMS is this many times the best's and has stalled is dropped (best_fits)
 
 
 def mesh_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -118,14 +119,16 @@ def initial_pose(points: np.ndarray, actual_moments: tuple[np.ndarray, np.ndarra
     index = index if isinstance(index, Pinned) else Pinned(vertices, faces, index)
     trim_coarse = max(trim, 0.1)  # a candidate's fit: partial overlap is the rule, not the exception
 
-    def fits(some, starts, iterations, first):  # in lockstep: one engine call per iteration for all
+    def fits(some, starts, iterations, first, prune=None):  # in lockstep: one engine call per iteration for all
         return best_fits(some, vertices, faces, starts=starts, centre=centre, diagonal=diagonal, trim=trim_coarse,
-                         max_iterations=iterations, tolerance=1e-6, index=index, normals=normals, first=first)
+                         max_iterations=iterations, tolerance=1e-6, index=index, normals=normals, first=first,
+                         prune=prune)
 
     coarse = fits(_subsample(points, COARSE_POINTS), candidates, COARSE_ITERATIONS, FIRST)
     ranked = sorted(range(len(coarse)), key=lambda i: coarse[i].rms)  # stable: ties keep the candidates' order
     some = _subsample(points, FINE_POINTS)
-    finalists = fits(some, [coarse[i].transform for i in ranked[:FINAL_CANDIDATES]], FINE_ITERATIONS, len(some))
+    finalists = fits(some, [coarse[i].transform for i in ranked[:FINAL_CANDIDATES]], FINE_ITERATIONS, len(some),
+                     PRUNE)
     return min(finalists, key=lambda fit: fit.rms).transform
 
 
