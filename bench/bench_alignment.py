@@ -11,13 +11,16 @@
 - scans: partial noisy scans (40% of the surface cut away, noise 1e-3 of the diagonal per axis, 2%
   outliers up to 5% of it, 100k points) moved by a random pose; both methods start from the same pose (the
   truth perturbed by ``--start-deg`` degrees about a random axis and ``--start-shift`` diagonals). Abstand:
-  ``best_fit`` with ``trim = 0.1``. Open3D: ``registration_icp`` point-to-plane with a Tukey kernel
+  ``best_fit`` with ``trim = 0.1``, once with ``trim_mode = fixed`` and once ``adaptive``. Open3D: ``registration_icp`` point-to-plane with a Tukey kernel
   (k = 2% of the diagonal, the residual scale of such a start: k = 3 noise stops every correspondence
   there) against 200k points sampled on the nominal with its normals (the sampling not timed),
   correspondences up to 5% of the diagonal, 100 iterations at most, relative fitness and RMSE 1e-9. Both on
   the same threads (OMP_NUM_THREADS and NUMBA_NUM_THREADS as set). Errors at the scan's centroid.
-- large: a 1M-point scan of ogre.obj (124k faces) aligned with ``initial = global``, against the time of
-  the comparison's distances for the same 1M points.
+- large: a 1M-point scan of ogre.obj (124k faces) aligned with ``scan-to-cad``'s alignment (``initial =
+  global``; ``--trim-mode`` overrides its ``trim_mode``), against the time of the comparison's distances for
+  the same 1M points.
+
+Each table row ends in the 1-minute load average when it was printed (``os.getloadavg``).
 
 Figures are medians; the machine's load shows in the times (bench/README.md says how they were taken).
 """
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -45,6 +49,7 @@ from services.surface.load import Surface, load_surface  # noqa: E402
 from tests.conftest import shared_meshes_dir  # noqa: E402
 from tests.core.scans import partial_scan, random_pose  # noqa: E402
 
+OPEN3D = "Open3D point-to-plane ICP, Tukey"
 MESHES = ["fandisk.obj", "stanford-bunny.obj", "ogre.obj", "rocker-arm.obj", "spot.obj"]
 
 
@@ -54,6 +59,10 @@ def errors(found, truth, at, diagonal):
     return float(np.linalg.norm(shift)) / diagonal, math.degrees(float(np.linalg.norm(rotation_vector(error[:3, :3]))))
 
 
+def load() -> str:
+    return f"{os.getloadavg()[0]:.1f}"
+
+
 def settings(**alignment):
     return resolve("asymmetric", {"alignment": alignment}).alignment
 
@@ -61,8 +70,8 @@ def settings(**alignment):
 def exact(poses: int, meshes: list[str]) -> None:
     print(f"\n## exact copies, initial = global, {poses} random poses per mesh\n")
     print("| mesh | faces | success | median translation error / diagonal | median rotation error (deg) | "
-          "worst translation | worst rotation | median time (s) |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "worst translation | worst rotation | median time (s) | load |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name in meshes:
         reference = load_surface(shared_meshes_dir() / name)
         rng = np.random.default_rng(sum(map(ord, name)) + 1000)
@@ -79,7 +88,7 @@ def exact(poses: int, meshes: list[str]) -> None:
         a = np.array(rows)
         good = int(((a[:, 0] < 1e-6) & (a[:, 1] < 1e-4)).sum())
         print(f"| {name} | {len(reference.faces):,} | {good}/{poses} | {np.median(a[:, 0]):.1e} | {np.median(a[:, 1]):.1e} | "
-              f"{a[:, 0].max():.1e} | {a[:, 1].max():.1e} | {np.median(a[:, 2]):.2f} |", flush=True)
+              f"{a[:, 0].max():.1e} | {a[:, 1].max():.1e} | {np.median(a[:, 2]):.2f} | {load()} |", flush=True)
 
 
 def open3d_icp(points, reference, start, noise, diagonal):
@@ -101,15 +110,17 @@ def open3d_icp(points, reference, start, noise, diagonal):
 def scans(cases: int, start_deg: float, start_shift: float, meshes: list[str]) -> None:
     print(f"\n## partial noisy scans, {cases} per mesh, the same start pose for both ({start_deg} degrees, "
           f"{start_shift} diagonals off; medians)\n")
-    print("| mesh | method | translation error / noise | rotation error (deg) | mean kept abs(d) / expected | time (s) |")
-    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    print("| mesh | method | translation error / noise | rotation error (deg) | mean kept abs(d) / expected | time (s) | "
+          "load |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    methods = {"abstand best_fit (trim 0.1, fixed)": "fixed", "abstand best_fit (trim 0.1, adaptive)": "adaptive"}
     for name in meshes:
         reference = load_surface(shared_meshes_dir() / name)
         diagonal = reference.diagonal
         noise = 1e-3 * diagonal
         expected = noise * math.sqrt(2 / math.pi)
         rng = np.random.default_rng(sum(map(ord, name)) + 2000)
-        ours, theirs = [], []
+        rows: dict[str, list] = {label: [] for label in [*methods, OPEN3D]}
         for _ in range(cases):
             points, inlier = partial_scan(reference.vertices, reference.faces, count=100_000, missing=0.4, noise=noise,
                                           outliers=0.02, reach=0.05 * diagonal, rng=rng)
@@ -121,21 +132,24 @@ def scans(cases: int, start_deg: float, start_shift: float, meshes: list[str]) -
             start = nudge @ truth
             at = points[inlier].mean(axis=0)
             scan = Surface("scan", scan_points, None, np.zeros_like(scan_points), {})
-            clock = time.perf_counter()
-            _, block = align(reference, scan, settings(mode="best_fit", trim=0.1, transform=start.tolist()),
-                             index=IndexCache())
-            seconds = time.perf_counter() - clock
-            for found, took, into in ((np.array(block["transform"]), seconds, ours),
-                                      (*open3d_icp(scan_points, reference, start, noise, diagonal), theirs)):
-                shift, turn = errors(found, truth, at, diagonal)
-                d = surface_distances(apply(found, scan_points[inlier]), reference.vertices, reference.faces).distance
-                into.append((shift * diagonal / noise, turn, np.abs(d).mean() / expected, took))
-        for label, rows in (("abstand best_fit (trim 0.1)", ours), ("Open3D point-to-plane ICP, Tukey", theirs)):
-            m = np.median(np.array(rows), axis=0)
-            print(f"| {name} | {label} | {m[0]:.3f} | {m[1]:.4f} | {m[2]:.3f} | {m[3]:.2f} |", flush=True)
+            found = {}
+            for label, mode in methods.items():
+                chosen = settings(mode="best_fit", trim=0.1, trim_mode=mode, transform=start.tolist())
+                clock = time.perf_counter()
+                _, block = align(reference, scan, chosen, index=IndexCache())
+                found[label] = (np.array(block["transform"]), time.perf_counter() - clock)
+            found[OPEN3D] = open3d_icp(scan_points, reference, start, noise, diagonal)
+            for label, (transform, took) in found.items():
+                shift, turn = errors(transform, truth, at, diagonal)
+                d = surface_distances(apply(transform, scan_points[inlier]), reference.vertices,
+                                      reference.faces).distance
+                rows[label].append((shift * diagonal / noise, turn, np.abs(d).mean() / expected, took))
+        for label, figures in rows.items():
+            m = np.median(np.array(figures), axis=0)
+            print(f"| {name} | {label} | {m[0]:.3f} | {m[1]:.4f} | {m[2]:.3f} | {m[3]:.2f} | {load()} |", flush=True)
 
 
-def large(repeats: int) -> None:
+def large(repeats: int, trim_mode: str | None) -> None:
     reference = load_surface(shared_meshes_dir() / "ogre.obj")
     diagonal = reference.diagonal
     rng = np.random.default_rng(3000)
@@ -146,13 +160,16 @@ def large(repeats: int) -> None:
     cache = IndexCache()
     cache.tree(reference.vertices, reference.faces, False)  # built once, as the comparison's would be
     scan = Surface("scan", scan_points, None, np.zeros_like(scan_points), {})
-    print("\n## 1M-point scan against ogre.obj (124k faces), scan-to-cad (initial = global, trim 0.1)\n")
-    print("| run | alignment (s) | iterations | converged | distances (s) | ratio | translation error / noise | rotation error (deg) |")
-    print("| ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |")
+    chosen = resolve("scan-to-cad", {"alignment": {"trim_mode": trim_mode}} if trim_mode else None).alignment
+    print(f"\n## 1M-point scan against ogre.obj (124k faces), scan-to-cad (initial = global, trim {chosen.trim}, "
+          f"trim_mode {chosen.trim_mode})\n")
+    print("| run | alignment (s) | iterations | converged | distances (s) | ratio | translation error / noise | "
+          "rotation error (deg) | load |")
+    print("| ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
     ratios = []
     for run in range(repeats):  # alternately, so that a change of the machine's load touches both alike
         clock = time.perf_counter()
-        _, block = align(reference, scan, resolve("scan-to-cad").alignment, index=cache)
+        _, block = align(reference, scan, chosen, index=cache)
         aligned = time.perf_counter() - clock
         moved_points = apply(np.array(block["transform"]), scan_points)
         clock = time.perf_counter()
@@ -161,7 +178,7 @@ def large(repeats: int) -> None:
         ratios.append(aligned / distances)
         shift, turn = errors(np.array(block["transform"]), truth, points.mean(axis=0), diagonal)
         print(f"| {run + 1} | {aligned:.2f} | {block['iterations']} | {block['converged']} | {distances:.2f} | "
-              f"{aligned / distances:.1f} | {shift * diagonal / (1e-3 * diagonal):.3f} | {turn:.4f} |", flush=True)
+              f"{aligned / distances:.1f} | {shift * diagonal / (1e-3 * diagonal):.3f} | {turn:.4f} | {load()} |", flush=True)
     print(f"\nmedian ratio {np.median(ratios):.1f}")
 
 
@@ -174,6 +191,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="runs of the 1M-point case (large)")
     parser.add_argument("--start-deg", type=float, default=5.0)
     parser.add_argument("--start-shift", type=float, default=0.02)
+    parser.add_argument("--trim-mode", choices=["fixed", "adaptive"], help="large: override scan-to-cad's")
     args = parser.parse_args()
     surface_distances(np.zeros((1, 3)), np.eye(3), np.array([[0, 1, 2]]))  # compile / load the kernels first
     warm_up_alignment()
@@ -182,7 +200,7 @@ def main() -> None:
     if args.only in (None, "scans"):
         scans(args.cases, args.start_deg, args.start_shift, args.meshes.split(","))
     if args.only in (None, "large"):
-        large(args.repeats)
+        large(args.repeats, args.trim_mode)
 
 
 if __name__ == "__main__":
