@@ -11,7 +11,8 @@ sum of squared distances that the comparison reports.
 
 Trimming (Chetverikov et al. 2002, trimmed ICP): each iteration the ``trim`` fraction of points with the
 largest ``|residual|`` is left out, so the part of a scan that the nominal lacks (a fixture) and
-outliers do not pull the fit.
+outliers do not pull the fit. Adaptive trimming (``trim_mode="adaptive"``, :func:`trimmed`) leaves out only
+the residuals beyond ``CUTOFF`` robust standard deviations, with ``trim`` as the most it may leave out.
 
 A growing subsample: the iterations start on a few thousand points (fixed seed) and the subsample grows
 eightfold whenever the pose stops moving by more than what that subsample can resolve, up to all points:
@@ -25,6 +26,9 @@ this one on a subsample's first step. With ``precision`` the subsample grows onc
 ``precision`` (the pose is then known as well as its points' noise allows; a noise-free fit has no such
 floor and runs to ``tolerance``). Without it (the initial pose's
 short candidate fits) a subsample grows once no point moves more than ``rms / sqrt(m)``.
+
+:func:`best_fits` runs several fits of the same points from different starts in lockstep (the initial
+pose's candidates): one engine call per iteration for all of them.
 
 Each level's points are sorted once in the engine's processing order (the pose changes little within a
 level, so the locality holds) and the per-point work runs in :mod:`services.alignment.kernels`.

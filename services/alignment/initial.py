@@ -6,7 +6,9 @@ two principal moments are close, no defined direction in their plane: so ``momen
 choice (the four proper ones) and keeps the one whose short trimmed fit ends with the lowest trimmed RMS.
 
 ``global``: the same, with candidates for everything the moments leave open, each refined by a short
-trimmed point-to-plane fit on a small subsample and ranked by its trimmed RMS; the best is returned.
+trimmed point-to-plane fit on a small subsample and ranked by its trimmed RMS; the best is returned. The
+candidates' fits run in lockstep (:func:`services.alignment.fit.best_fits`, one engine call per iteration for
+all), and a finalist far worse than the best that has stalled is dropped (``PRUNE``).
 
 - the 24 rotations that map the principal frame onto itself up to sign and order (the cube's rotation
   group): a partial scan's moments can swap or turn its axes, and this covers every swap;

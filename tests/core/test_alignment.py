@@ -289,6 +289,7 @@ def test_built_ins_do_not_align_and_say_so():
     scan_to_cad = resolve("scan-to-cad")
     assert (scan_to_cad.alignment.mode, scan_to_cad.alignment.initial) == ("best_fit", "global")
     assert 0 < scan_to_cad.alignment.trim <= 0.5 and scan_to_cad.distance.signed and scan_to_cad.tolerance
+    assert scan_to_cad.alignment.trim_mode == "adaptive"
 
 
 def test_a_built_in_run_has_an_alignment_block_of_mode_none_and_no_alignment_timing(tmp_path):

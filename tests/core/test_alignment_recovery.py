@@ -86,7 +86,9 @@ def test_a_partial_noisy_scan_with_outliers_is_aligned_to_a_fraction_of_its_nois
     kept = surface_distances(apply(found, scan.vertices[inlier]), reference.vertices, reference.faces).distance
     expected = noise * math.sqrt(2.0 / math.pi)  # E|N(0, noise)|: the distance to a plane of isotropic noise
     assert abs(np.abs(kept).mean() / expected - 1.0) < 0.1
-    assert block["converged"] and abs(block["inliers"] - 0.9) < 1e-4
+    # scan-to-cad's adaptive trim: the outliers out (some lie near the surface and stay) and the noise's tails
+    # beyond 3 sigma, far less than the 10% a fixed trim would leave out
+    assert block["converged"] and 0.97 < block["inliers"] < 0.99, block["inliers"]
     assert all(s is not None and 0 < s < noise for s in block["uncertainty"]["translation"])
 
 
