@@ -6,7 +6,9 @@ two principal moments are close, no defined direction in their plane: so ``momen
 choice (the four proper ones) and keeps the one whose short trimmed fit ends with the lowest trimmed RMS.
 
 ``global``: the same, with candidates for everything the moments leave open, each refined by a short
-trimmed point-to-plane fit on a small subsample and ranked by its trimmed RMS; the best is returned.
+trimmed point-to-plane fit on a small subsample and ranked by its trimmed RMS; the best is returned. The
+candidates' fits run in lockstep (:func:`services.alignment.fit.best_fits`, one engine call per iteration for
+all), and a finalist far worse than the best that has stalled is dropped (``PRUNE``).
 
 - the 24 rotations that map the principal frame onto itself up to sign and order (the cube's rotation
   group): a partial scan's moments can swap or turn its axes, and this covers every swap;
@@ -32,7 +34,7 @@ import math
 
 import numpy as np
 
-from services.alignment.fit import Pinned, best_fit, face_normals
+from services.alignment.fit import FIRST, Pinned, best_fits, face_normals
 from services.alignment.rigid import pose
 from services.distance.index import IndexCache
 
@@ -44,6 +46,7 @@ COARSE_ITERATIONS = 10
 FINAL_CANDIDATES = 3  # best candidates refined further before choosing
 FINE_POINTS = 4096
 FINE_ITERATIONS = 30
+PRUNE = 4.0  # a finalist whose RMS is this many times the best's and has stalled is dropped (best_fits)
 
 
 def mesh_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -118,21 +121,17 @@ def initial_pose(points: np.ndarray, actual_moments: tuple[np.ndarray, np.ndarra
     index = index if isinstance(index, Pinned) else Pinned(vertices, faces, index)
     trim_coarse = max(trim, 0.1)  # a candidate's fit: partial overlap is the rule, not the exception
 
-    def refine(start, count, iterations):
-        some = _subsample(points, count)
-        fit = best_fit(some, vertices, faces, start=start, centre=centre, diagonal=diagonal, trim=trim_coarse,
-                       max_iterations=iterations, tolerance=1e-6, index=index, normals=normals, first=len(some))
-        return fit.rms, fit.transform
+    def fits(some, starts, iterations, first, prune=None):  # in lockstep: one engine call per iteration for all
+        return best_fits(some, vertices, faces, starts=starts, centre=centre, diagonal=diagonal, trim=trim_coarse,
+                         max_iterations=iterations, tolerance=1e-6, index=index, normals=normals, first=first,
+                         prune=prune)
 
-    sub = _subsample(points, COARSE_POINTS)
-    coarse = []
-    for start in candidates:
-        fit = best_fit(sub, vertices, faces, start=start, centre=centre, diagonal=diagonal, trim=trim_coarse,
-                       max_iterations=COARSE_ITERATIONS, tolerance=1e-6, index=index, normals=normals)
-        coarse.append((fit.rms, fit.transform))
-    coarse.sort(key=lambda item: item[0])
-    finalists = [refine(transform, FINE_POINTS, FINE_ITERATIONS) for _, transform in coarse[:FINAL_CANDIDATES]]
-    return min(finalists, key=lambda item: item[0])[1]
+    coarse = fits(_subsample(points, COARSE_POINTS), candidates, COARSE_ITERATIONS, FIRST)
+    ranked = sorted(range(len(coarse)), key=lambda i: coarse[i].rms)  # stable: ties keep the candidates' order
+    some = _subsample(points, FINE_POINTS)
+    finalists = fits(some, [coarse[i].transform for i in ranked[:FINAL_CANDIDATES]], FINE_ITERATIONS, len(some),
+                     PRUNE)
+    return min(finalists, key=lambda fit: fit.rms).transform
 
 
 def _subsample(points: np.ndarray, count: int) -> np.ndarray:
