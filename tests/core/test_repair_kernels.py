@@ -17,7 +17,7 @@ from services.surface.load import load_surface
 def ref_clean_mesh(vertices, faces):
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    vertices, faces, unreferenced = ref_drop_unused(vertices, faces)
+    vertices, faces, unreferenced = repair._drop_unused(vertices, faces)  # numpy in both: not compiled
     first, group = ref_first_occurrences(vertices + 0.0)
     merged = len(vertices) - len(first)
     if merged:
@@ -33,7 +33,7 @@ def ref_clean_mesh(vertices, faces):
     first, _ = ref_first_occurrences(np.sort(faces, axis=1))
     duplicate = len(faces) - len(first)
     faces, kept = faces[first], kept[first]
-    vertices, faces, orphaned = ref_drop_unused(vertices, faces)
+    vertices, faces, orphaned = repair._drop_unused(vertices, faces)  # numpy in both: not compiled
     removed = {"degenerate_faces": int(degenerate.sum()), "duplicate_faces": int(duplicate),
                "unreferenced_vertices": int(unreferenced + orphaned), "merged_vertices": int(merged)}
     return vertices, faces, removed, kept
@@ -48,15 +48,6 @@ def ref_first_occurrences(rows):
     rank = np.empty(len(start), dtype=np.int64)
     rank[np.argsort(start)] = np.arange(len(start))
     return np.sort(start), rank[inverse.reshape(-1)]
-
-
-def ref_drop_unused(vertices, faces):
-    used = np.zeros(len(vertices), dtype=bool)
-    used[faces] = True
-    if used.all():
-        return vertices, faces, 0
-    remap = np.cumsum(used) - 1
-    return vertices[used], remap[faces], int(len(vertices) - used.sum())
 
 
 def ref_mesh_topology(faces):
