@@ -20,5 +20,14 @@ def stacks_on_signal() -> None:
     """
     import faulthandler
     import signal
+    import sys
 
-    faulthandler.register(signal.SIGUSR2, all_threads=True)
+    # the process's own stderr: in a Celery pool child ``sys.stderr`` is a logging proxy without a file
+    # descriptor, and faulthandler writes to a descriptor (from the signal, without Python's help)
+    stderr = sys.__stderr__
+    if stderr is None:
+        return
+    try:
+        faulthandler.register(signal.SIGUSR2, file=stderr, all_threads=True)
+    except (AttributeError, OSError, ValueError) as exc:  # no usable descriptor: nothing to write to
+        logging.getLogger("abstand").warning("no thread dumps on SIGUSR2: %s", exc)

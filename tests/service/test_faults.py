@@ -145,6 +145,17 @@ def test_a_job_that_cannot_answer_its_soft_limit_is_killed_at_the_hard_limit_and
              10, "the frozen child killed")
 
 
+def test_kill_usr2_makes_a_running_jobs_pool_child_write_its_threads_stacks_to_the_log_and_the_job_goes_on(
+        queue_client, workers, live, stored_meshes, s3, expected_long):
+    worker = workers("w-dumped")
+    job_id = submit_long(queue_client, stored_meshes)
+    os.kill(pid_of(wait_running(live, job_id, stages=("loading", "sampling", "distances"))), signal.SIGUSR2)
+    wait_for(lambda: "in run_job_task" in worker.log.read_text(errors="replace"), 20, "the child's stacks in its log")
+    wait_job(queue_client, job_id, timeout=60)
+    assert_finished_once(queue_client, s3, live, job_id, expected_long, starts=1)
+    assert "raised:" not in worker.log.read_text(errors="replace")  # no worker signal handler of ours failed
+
+
 def test_the_time_limit_is_recognised_when_a_library_turns_it_into_its_own_error():
     from celery.exceptions import SoftTimeLimitExceeded
 
