@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
 import threading
 import time
@@ -37,12 +38,42 @@ class JobCancelled(Exception):
     pass
 
 
+class SoftLimit:
+    """Celery's soft-limit signal, held off while a job's ending is recorded.
+
+    The limit arrives two ways: our own deadline (:class:`Reporter`) and Celery's signal, which raises
+    wherever the main thread is. Whichever comes second must not interrupt the recording of the ending
+    the first one started (the job would stay "running" with nothing to end it), nor turn a success
+    being recorded into a failure. :meth:`hold` swaps the signal's handler for one that only notes it;
+    :meth:`release` puts the pool's handler back (Celery sends the signal once per job).
+    """
+
+    def __init__(self) -> None:
+        self.held, self.previous, self.arrived = False, None, False
+
+    def hold(self) -> None:
+        if self.held or threading.current_thread() is not threading.main_thread():
+            return  # held already; or not the pool child's main thread, the only one signals are handled in
+        self.previous = signal.getsignal(signal.SIGUSR1)
+        signal.signal(signal.SIGUSR1, self._note)
+        self.held = True
+
+    def release(self) -> None:
+        if self.held:
+            signal.signal(signal.SIGUSR1, self.previous if self.previous is not None else signal.SIG_DFL)
+            self.held = False
+
+    def _note(self, signum: int, frame: object) -> None:
+        self.arrived = True
+
+
 class Reporter:
     """The core's progress callback: throttled writes to the live record, lease renewal, cancel checks."""
 
     def __init__(self, live: LiveState, job_id: str, owner: str, stages: tuple[str, ...], settings: Settings,
-                 started: float) -> None:
+                 started: float, soft_limit: SoftLimit | None = None) -> None:
         self.live, self.job_id, self.owner, self.stages, self.settings = live, job_id, owner, stages, settings
+        self.soft_limit = soft_limit or SoftLimit()
         self.last_stage, self.last_write = None, 0.0
         # Celery's soft limit is a signal that a library may swallow (urllib3 catches broadly); this
         # deadline is checked at every stage and distance chunk, so the limit holds in the core too.
@@ -55,6 +86,7 @@ class Reporter:
     def __call__(self, stage: str, fraction: float) -> None:
         now = time.monotonic()
         if now > self.deadline:
+            self.soft_limit.hold()  # the job ends now: Celery's own signal, still to come, must not cut that short
             raise SoftTimeLimitExceeded()
         if stage == self.last_stage and fraction < 1.0 and now - self.last_write < self.settings.progress_interval:
             return
@@ -183,7 +215,8 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
     job_id = job["id"]
     heartbeat = Heartbeat(live, job_id, owner, settings)
     heartbeat.start()
-    reporter = Reporter(live, job_id, owner, jobs.job_stages(None), settings, started)
+    soft_limit = SoftLimit()
+    reporter = Reporter(live, job_id, owner, jobs.job_stages(None), settings, started, soft_limit)
     timed_out = f"the job ran longer than its time limit of {settings.soft_time_limit} s"
     measure = SharedMeasure(runtime, job, owner)
     try:  # everything from here on, imports included, may meet the time limit: the finally must run
@@ -195,12 +228,15 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
         manifest = jobs.run_job(job, store, reporter, attempts=settings.storage_attempts,
                                 backoff=settings.storage_backoff, measure=measure,
                                 caches=runtime.caches, limits=settings)
+        soft_limit.hold()  # its results are complete: a limit reached while they are recorded does not undo them
         quietly(live.update, job_id, progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
         finish(runtime, manifest, job.get("queue"))
         return "succeeded"
     except JobCancelled:
+        soft_limit.hold()
         fail(runtime, job, "cancelled", "cancelled on request", state="cancelled", attempts=starts)
     except Exception as exc:
+        soft_limit.hold()
         if reporter.expired() or _from_time_limit(exc):
             # Celery's signal may surface as another error: a parser's broad except makes it a "bad file",
             # a compiled kernel interrupted by it returns a SystemError caused by it.
@@ -220,6 +256,7 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
         quietly(live.mark_running, job_id, False)
         quietly(live.release_lease, job_id, owner)
         measure.clean_up()  # the job has ended: its parts are in its artifacts, or no longer wanted
+        soft_limit.release()
     return "failed"
 
 

@@ -156,6 +156,36 @@ def test_kill_usr2_makes_a_running_jobs_pool_child_write_its_threads_stacks_to_t
     assert "raised:" not in worker.log.read_text(errors="replace")  # no worker signal handler of ours failed
 
 
+def test_celerys_soft_limit_signal_after_our_own_deadline_does_not_cut_the_jobs_ending_short():
+    """Our deadline and Celery's signal race: CI saw the signal land inside the manifest write of the ending
+    our deadline had begun, and the job stayed "running" for good. The second one now waits."""
+    from billiard.pool import soft_timeout_sighandler
+    from celery.exceptions import SoftTimeLimitExceeded
+
+    from services.jobs.settings import Settings
+    from worker.tasks import Reporter, SoftLimit
+
+    previous = signal.signal(signal.SIGUSR1, soft_timeout_sighandler)  # what a pool child runs with
+    try:
+        soft_limit = SoftLimit()
+        reporter = Reporter(None, "job", "owner", ("sampling",), Settings(), time.monotonic() - 1e6, soft_limit)
+        with pytest.raises(SoftTimeLimitExceeded):
+            reporter("sampling", 0.5)
+        recorded = []
+        os.kill(os.getpid(), signal.SIGUSR1)  # Celery's signal, while the ending is being recorded
+        for step in range(10_000):  # Python code the signal could interrupt at any bytecode
+            recorded.append(step)
+        time.sleep(0.05)
+        assert len(recorded) == 10_000 and soft_limit.arrived
+        soft_limit.release()
+        assert signal.getsignal(signal.SIGUSR1) is soft_timeout_sighandler  # the next job's limit raises again
+        with pytest.raises(SoftTimeLimitExceeded):
+            os.kill(os.getpid(), signal.SIGUSR1)
+            time.sleep(1)
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+
+
 def test_the_time_limit_is_recognised_when_a_library_turns_it_into_its_own_error():
     from celery.exceptions import SoftTimeLimitExceeded
 
