@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.alignment.rigid import pose, rotation_matrix
+from services.alignment.rigid import apply, pose, rotation_matrix
 
 
 def random_pose(diagonal: float, rng: np.random.Generator, max_angle_deg: float = 180.0,
@@ -52,3 +52,13 @@ def partial_scan(vertices: np.ndarray, faces: np.ndarray, *, count: int, missing
     away *= (rng.uniform(0.0, reach, len(bad)) / np.linalg.norm(away, axis=1))[:, None]
     points[bad] += away
     return points, inlier
+
+
+def moved_partial_scan(vertices: np.ndarray, faces: np.ndarray, diagonal: float, *, rng: np.random.Generator,
+                       **scan: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A :func:`partial_scan` (keywords ``scan``) seen from a :func:`random_pose`: (points in the mesh's frame,
+    inlier mask, the pose ``truth`` (4, 4) mapping the scanner's frame to the mesh's, the points in the
+    scanner's frame). ``rng`` draws the scan first, then the pose."""
+    points, inlier = partial_scan(vertices, faces, rng=rng, **scan)
+    truth = random_pose(diagonal, rng)
+    return points, inlier, truth, apply(np.linalg.inv(truth), points)

@@ -15,7 +15,7 @@ from services.errors import PresetError
 from services.presets import resolve
 from services.surface.load import Surface, load_surface
 from tests.conftest import REPO
-from tests.core.scans import partial_scan, random_pose
+from tests.core.scans import moved_partial_scan, partial_scan
 
 FLANGE = REPO / "examples" / "flange.obj"
 
@@ -94,10 +94,10 @@ def test_an_adaptive_trim_aligns_a_partial_noisy_scan_and_keeps_the_inliers(mesh
     diagonal = reference.diagonal
     noise = 1e-3 * diagonal
     rng = np.random.default_rng(77)
-    points, inlier = partial_scan(reference.vertices, reference.faces, count=100_000, missing=0.4, noise=noise,
-                                  outliers=0.02, reach=0.05 * diagonal, rng=rng)
-    truth = random_pose(diagonal, rng)
-    scan = Surface("scan", apply(np.linalg.inv(truth), points), None, np.zeros_like(points), {})
+    points, inlier, truth, seen = moved_partial_scan(reference.vertices, reference.faces, diagonal, count=100_000,
+                                                     missing=0.4, noise=noise, outliers=0.02, reach=0.05 * diagonal,
+                                                     rng=rng)
+    scan = Surface("scan", seen, None, np.zeros_like(points), {})
     start = nudged(truth, 5.0, 0.02 * diagonal / math.sqrt(3), rng)
     chosen = resolve("asymmetric", {"alignment": {"mode": "best_fit", "trim": 0.1, "trim_mode": "adaptive",
                                                   "transform": start.tolist()}}).alignment

@@ -20,7 +20,7 @@ from services.distance.engine import surface_distances
 from services.presets import resolve
 from services.surface.load import Surface, load_surface
 from tests.conftest import REPO
-from tests.core.scans import partial_scan, random_pose
+from tests.core.scans import moved_partial_scan, random_pose
 
 SHARED = ["fandisk.obj", "stanford-bunny.obj", "ogre.obj", "rocker-arm.obj", "spot.obj"]
 POSES = 3  # random start poses per shared mesh here (the bench: 40)
@@ -75,10 +75,10 @@ def test_a_partial_noisy_scan_with_outliers_is_aligned_to_a_fraction_of_its_nois
     diagonal = reference.diagonal
     noise = 1e-3 * diagonal
     rng = np.random.default_rng(99)
-    points, inlier = partial_scan(reference.vertices, reference.faces, count=100_000, missing=0.4, noise=noise,
-                                  outliers=0.02, reach=0.05 * diagonal, rng=rng)
-    truth = random_pose(diagonal, rng)
-    scan = Surface("scan", apply(np.linalg.inv(truth), points), None, np.zeros_like(points), {})
+    points, inlier, truth, seen = moved_partial_scan(reference.vertices, reference.faces, diagonal, count=100_000,
+                                                     missing=0.4, noise=noise, outliers=0.02, reach=0.05 * diagonal,
+                                                     rng=rng)
+    scan = Surface("scan", seen, None, np.zeros_like(points), {})
     _, block = align(reference, scan, resolve("scan-to-cad").alignment)
     found = np.array(block["transform"])
     shift, turn = errors(found, truth, points[inlier].mean(axis=0), diagonal)
@@ -95,10 +95,10 @@ def test_a_partial_noisy_scan_with_outliers_is_aligned_to_a_fraction_of_its_nois
 def test_cli_scan_to_cad_prints_the_pose_and_a_verdict(meshes_dir, tmp_path):
     reference = load_surface(meshes_dir / "fandisk.obj")
     rng = np.random.default_rng(5)
-    points, _ = partial_scan(reference.vertices, reference.faces, count=50_000, missing=0.4,
-                             noise=1e-3 * reference.diagonal, outliers=0.0, reach=0.0, rng=rng)
-    truth = random_pose(reference.diagonal, rng)
-    np.save(tmp_path / "scan.npy", apply(np.linalg.inv(truth), points))
+    _, _, truth, seen = moved_partial_scan(reference.vertices, reference.faces, reference.diagonal, count=50_000,
+                                           missing=0.4, noise=1e-3 * reference.diagonal, outliers=0.0, reach=0.0,
+                                           rng=rng)
+    np.save(tmp_path / "scan.npy", seen)
     done = subprocess.run([sys.executable, "-m", "services.cli", "compare", str(meshes_dir / "fandisk.obj"),
                            str(tmp_path / "scan.npy"), "--preset", "scan-to-cad", "--set", "tolerance.lower=-0.05",
                            "--set", "tolerance.upper=0.05", "--set", "export.formats=[]", "--out", str(tmp_path / "out")],

@@ -16,7 +16,7 @@ from services.presets import resolve
 from services.results import KEPT
 from services.stats import pose_robustness, pose_shift, verdict
 from services.surface.load import load_surface
-from tests.core.scans import partial_scan, random_pose
+from tests.core.scans import moved_partial_scan
 
 
 def test_pose_shift_closed_forms():
@@ -77,11 +77,11 @@ def scan_run(meshes_dir, tmp_path_factory):
     """scan-to-cad on fandisk and a moved partial noisy scan of it (a cloud: its points are its samples)."""
     reference = load_surface(meshes_dir / "fandisk.obj")
     rng = np.random.default_rng(31)
-    points, _ = partial_scan(reference.vertices, reference.faces, count=30_000, missing=0.4,
-                             noise=1e-3 * reference.diagonal, outliers=0.0, reach=0.0, rng=rng)
-    truth = random_pose(reference.diagonal, rng)
+    _, _, truth, seen = moved_partial_scan(reference.vertices, reference.faces, reference.diagonal, count=30_000,
+                                           missing=0.4, noise=1e-3 * reference.diagonal, outliers=0.0, reach=0.0,
+                                           rng=rng)
     folder = tmp_path_factory.mktemp("pose")
-    np.save(folder / "scan.npy", apply(np.linalg.inv(truth), points))
+    np.save(folder / "scan.npy", seen)
 
     def run(lower: float, upper: float) -> dict:
         preset = resolve("scan-to-cad", {"tolerance": {"lower": lower, "upper": upper},
