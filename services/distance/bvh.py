@@ -249,7 +249,9 @@ def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, u
                     f = -1
                 else:
                     d2, x, y, z, f = closest_point(tri, t, px, py, pz)
-                if d2 < best or (bt < 0 and d2 <= best and d2 < math.inf):
+                # of equally near triangles the first in the tree, whichever the warm start found: a sample on
+                # an edge gets the same partner in every batch (its region, in a streamed run as in one pass)
+                if d2 < best or (d2 <= best and d2 < math.inf and (bt < 0 or t < bt)):
                     best, bt, bf, cx, cy, cz = d2, t, f, x, y, z
             continue
         left = node + 1

@@ -18,7 +18,7 @@ from services.pipeline.inputs import prepare, tessellation
 from services.pipeline.kernels import _warm_up as _warm_up
 from services.pipeline.kernels import kernels_compiled, warm_up_kernels
 from services.pipeline.run import run_comparison
-from services.pipeline.summary import POSE_SIGMA, deflection
+from services.pipeline.summary import POSE_SIGMA, deflection, region_areas
 from services.pipeline.summary import _versions as _versions
 
 __all__ = [
@@ -31,6 +31,7 @@ __all__ = [
     "kernels_compiled",
     "measure_here",
     "prepare",
+    "region_areas",
     "run_comparison",
     "tessellation",
     "warm_up_kernels",

@@ -14,12 +14,12 @@ from services.boundaries import on_surface_tolerance
 from services.certify import direction_bounds, hausdorff_bounds, plain_reason, widened
 from services.pipeline.comparison import Comparison, _roles
 from services.presets import Preset, Tolerance
+from services.regions import region_statistics
 from services.results import DIRECTIONS, DirectionResult
 from services.stats import (
     direction_statistics,
     pose_robustness,
     pose_shift,
-    region_statistics,
     relative,
     symmetric_statistics,
     verdict,
@@ -122,15 +122,14 @@ def _summarise(results, surfaces, samples, preset: Preset, scale: dict, warnings
 
 def _regions(results: dict[str, DirectionResult], surfaces: dict[str, Surface], preset: Preset, scale: dict,
              whole: dict | None) -> list[dict] | None:
-    """The summary's ``regions`` (``services.stats.region_statistics``), None without regions of the reference
+    """The summary's ``regions`` (``services.regions.region_statistics``), None without regions of the reference
     (or with ``regions: false``). A sample of actual_to_reference is in the region of its partner triangle
     (its closest point on the reference), one of reference_to_actual in that of the triangle it lies on."""
     reference = surfaces["reference"]
-    if not preset.regions or reference.regions is None or reference.region_names is None or reference.faces is None:
+    areas = region_areas(reference, preset)
+    if areas is None or reference.regions is None or reference.region_names is None:
         return None
     names = reference.region_names
-    areas = np.bincount(reference.regions, weights=triangle_areas(reference.vertices, reference.faces),
-                        minlength=len(names))
     region, distance, status = {}, {}, {}
     for name, r in results.items():
         triangle = r.result.index if name == "actual_to_reference" else r.samples.face
@@ -142,6 +141,15 @@ def _regions(results: dict[str, DirectionResult], surfaces: dict[str, Surface], 
                              tolerance=preset.tolerance, on_surface=scale["on_surface"],
                              deflection=deflection(surfaces),
                              confidence=preset.statistics.confidence, whole=whole)
+
+
+def region_areas(reference: Surface, preset: Preset) -> np.ndarray | None:
+    """(R,) the area of each region of ``reference``, None where the summary has no ``regions`` (none defined,
+    no faces, or ``regions: false``)."""
+    if not preset.regions or reference.regions is None or reference.region_names is None or reference.faces is None:
+        return None
+    return np.bincount(reference.regions, weights=triangle_areas(reference.vertices, reference.faces),
+                       minlength=len(reference.region_names))
 
 
 def deflection(surfaces: dict[str, Surface]) -> float:

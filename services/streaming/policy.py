@@ -1,13 +1,13 @@
 """When a scan is streamed (:func:`wants_streaming`), and why a streamed run would not be exact
-(:func:`refusal` before the reference is read, :func:`reference_refusal` once it is loaded): the run refuses
-those in one line rather than measure something else."""
+(:func:`refusal`, before the reference is read): the run refuses those in one line rather than measure
+something else. A reference's regions and a CAD nominal's tessellation deflection are streamed as in the
+in-memory run (``services.regions.RegionTally``, the bounds widened by the deflection)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from services.presets import Preset
-from services.surface.load import Surface
 from services.surface.streamed import declared_points
 
 NAME = "actual_to_reference"
@@ -37,13 +37,3 @@ def refusal(preset: Preset, points: int) -> str | None:
                 "streaming.enabled=false to read it whole")
     return None
 
-
-def reference_refusal(preset: Preset, reference: Surface) -> str | None:
-    """Why a streamed run against this loaded ``reference`` would not be exact (None: it would)."""
-    if reference.report.get("cad"):
-        return ("a CAD nominal's tessellation deflection widens the verdict and its bounds, which the streamed "
-                "run does not do yet: set streaming.enabled=false to read the scan whole")
-    if preset.regions and reference.regions is not None:
-        return ("the reference defines regions, whose figures the streamed run does not compute yet: set "
-                "regions=false, or streaming.enabled=false to read the scan whole")
-    return None

@@ -35,20 +35,31 @@ import numpy as np
 from services.alignment.align import block
 from services.alignment.rigid import identity
 from services.boundaries import on_surface_tolerance
-from services.certify import direction_bounds, plain_reason
+from services.certify import direction_bounds, plain_reason, widened
 from services.distance.engine import DistanceResult
 from services.distance.intersections import self_intersections
 from services.distance.morton import bounds
 from services.errors import AbstandInputError
 from services.media import content_type
 from services.picture.export import LEGEND
-from services.pipeline import Caches, Comparison, _status, _versions, _warm_up, run_comparison
+from services.pipeline import (
+    Caches,
+    Comparison,
+    _status,
+    _versions,
+    _warm_up,
+    deflection,
+    region_areas,
+    run_comparison,
+    tessellation,
+)
 from services.presets import Preset
+from services.regions import RegionTally, region_entries
 from services.results import KEPT
 from services.stages import Progress, no_progress
 from services.stats import relative
 from services.streaming.picture import Decimation, NominalColours, export_points, write_nominal_ply
-from services.streaming.policy import NAME, reference_refusal, refusal, wants_streaming
+from services.streaming.policy import NAME, refusal, wants_streaming
 from services.streaming.statistics import VerdictTally, direction_statistics_in_place
 from services.surface.load import Surface, cloud_report, load_surface
 from services.surface.sampling import Samples, sample_surface
@@ -94,10 +105,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     timings = {"compile": _warm_up(preset)}
     clock = time.perf_counter()
     report("loading", 0.0)
-    ref = load_surface(reference, max_bytes=max_bytes, cache=caches.surfaces)
-    why = reference_refusal(preset, ref)
-    if why:
-        raise AbstandInputError(f"{actual}: streamed scan: {why}")
+    ref = load_surface(reference, max_bytes=max_bytes, cache=caches.surfaces, tessellation=tessellation(preset))
     factor, _, _ = _units(ref, source, preset, np.zeros((1, 3)))
     if preset.distance.mode == "surface" and ref.faces is not None:
         caches.indexes.build_in_background(ref.vertices, ref.faces, signed=preset.distance.signed)
@@ -142,8 +150,13 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     lower, upper = preset.distance.absolute_bounds(diagonal)
     distance, status = np.empty(count), np.empty(count, dtype=np.uint8)
     rows = np.empty(count, dtype=np.int64) if threshold is not None else None
-    tally = (VerdictTally(preset.tolerance, signed=preset.distance.signed, on_surface=on_surface)
-             if preset.tolerance is not None else None)
+    # distances are exact to the facets: to a CAD nominal's surface, within its tessellation's deflection
+    off_by = deflection(comparison.surfaces)
+    tally = (VerdictTally(preset.tolerance, signed=preset.distance.signed, on_surface=on_surface,
+                          deflection=off_by) if preset.tolerance is not None else None)
+    areas = region_areas(ref, preset)
+    regions = None if areas is None or ref.regions is None else RegionTally(
+        ref.regions, len(areas), preset.tolerance, signed=preset.distance.signed, on_surface=on_surface)
     budget = export_points(count, preset.export.polygon_budget, 0 if ref.faces is None else len(ref.faces))
     shown = Decimation(count, budget if preset.export.formats else 0, s.seed)
     colours = NominalColours(ref)
@@ -180,6 +193,8 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
             extremes.append(_extremes(measured.distance[state == KEPT]))
         if tally is not None:
             tally.add(measured.distance, state, points)
+        if regions is not None:  # partners are triangles in surface mode only, as the in-memory run has it
+            regions.add(measured.distance, state, measured.index if preset.distance.mode == "surface" else None)
         normals = None if chunk.normals is None else chunk.normals[pick]
         shown.add(written, points, measured, state, normals, None if chunk.colors is None else chunk.colors[pick])
         if preset.distance.mode == "surface":
@@ -209,6 +224,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
                               lambda points: (np.zeros(0), np.zeros(0, np.int64)), signed=p.distance.signed,
                               diagonal=diagonal, reason=plain_reason(p.distance), certify=p.statistics.certify,
                               epsilon=p.statistics.certify_epsilon, band=p.tolerance)
+    bounds = widened(bounds, off_by)
     if every:
         bounds["measured"] = source.count  # every point of the cloud, measured in the pass
     timings["certify"] = time.perf_counter() - clock
@@ -251,7 +267,9 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
     summary["warnings"] = warnings
     summary["alignment"] = block("none", identity())
     summary["units"] = units
-    summary["regions"] = None  # a reference with regions is refused (reference_refusal)
+    summary["regions"] = None if regions is None or areas is None or ref.region_names is None else region_entries(
+        ref.region_names, areas, {NAME: regions.sums}, signed=p.distance.signed, tolerance=p.tolerance,
+        deflection=off_by, confidence=p.statistics.confidence, whole=summary.get("verdict"))
     timings["statistics"] = time.perf_counter() - clock
     report("statistics", 1.0)
 

@@ -83,10 +83,11 @@ def histogram_chunked(values: np.ndarray, settings: Histogram, *, signed: bool, 
 
 
 class VerdictTally:
-    """:func:`services.stats.verdict` counted chunk by chunk: shares, the worst deviation and where it is."""
+    """:func:`services.stats.verdict` counted chunk by chunk: shares, the worst deviation and where it is. A
+    sample outside the band by no more than ``deflection`` (a CAD nominal's tessellation) decides nothing."""
 
-    def __init__(self, tolerance: Tolerance, *, signed: bool, on_surface: float):
-        self.tolerance, self.signed, self.on_surface = tolerance, signed, on_surface
+    def __init__(self, tolerance: Tolerance, *, signed: bool, on_surface: float, deflection: float = 0.0):
+        self.tolerance, self.signed, self.on_surface, self.deflection = tolerance, signed, on_surface, deflection
         self.count = self.inside = 0
         self.worst_excess = -np.inf
         self.worst: tuple[float, list[float]] | None = None
@@ -113,9 +114,10 @@ class VerdictTally:
         t = self.tolerance
         if self.worst is None:
             return verdict(np.zeros(0), np.zeros(0, np.uint8), np.zeros((0, 3)), t, signed=self.signed,
-                           on_surface=self.on_surface, bounds=bounds, confidence=confidence)
+                           on_surface=self.on_surface, bounds=bounds, confidence=confidence,
+                           deflection=self.deflection)
         share = float(self.inside / self.count)
-        certainty = outcome(t, signed=self.signed, bounds=bounds, sampled_out=self.inside < self.count,
+        certainty = outcome(t, signed=self.signed, bounds=bounds, sampled_out=self.worst_excess > self.deflection,
                             inside=0, count=0, confidence=confidence)
         return {
             **certainty,

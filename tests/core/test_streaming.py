@@ -276,23 +276,6 @@ def test_what_a_streamed_run_cannot_do_exactly_is_refused_in_one_line(tmp_path):
     assert code == 2
 
 
-def test_a_reference_with_regions_is_refused_unless_regions_are_off(tmp_path):
-    mesh = trimesh.creation.icosphere(subdivisions=1)
-    half = len(mesh.faces) // 2
-    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in mesh.vertices.tolist()]
-    for name, faces in (("upper", mesh.faces[:half]), ("lower", mesh.faces[half:])):
-        lines += [f"g {name}"] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    (tmp_path / "grouped.obj").write_text("\n".join(lines) + "\n")
-    np.save(tmp_path / "scan.npy", cloud(100)[0])
-    on = resolve("asymmetric", {"streaming": {"enabled": True}, "export": {"formats": []}})
-    with pytest.raises(AbstandInputError, match="regions=false") as caught:
-        compare(tmp_path / "grouped.obj", tmp_path / "scan.npy", on, tmp_path / "out")
-    assert "\n" not in str(caught.value)
-    off = resolve("asymmetric", {"streaming": {"enabled": True}, "export": {"formats": []}, "regions": False})
-    summary = compare(tmp_path / "grouped.obj", tmp_path / "scan.npy", off, tmp_path / "out")
-    assert summary["streaming"]["streamed"] and summary["regions"] is None
-
-
 def test_a_scan_in_metres_is_streamed_in_the_reference_unit(tmp_path):
     reference = sphere(tmp_path, 2)
     points = cloud(500, noise=0.02)[0]
