@@ -6,6 +6,8 @@ Morton-ordered points: each query starts with the previous query's closest trian
 so most of the tree is pruned by squared box distance at once, and a triangle whose plane is already
 farther than the best point found is skipped before the exact point-triangle test. A cone search whose
 warm start misses is first bounded by where the cone's axis line meets the mesh (a ray cast in the tree).
+Of equally near triangles a query's partner is the first in the tree, so it does not depend on the warm
+start, nor on which other queries share its batch.
 """
 
 from __future__ import annotations

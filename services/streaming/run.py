@@ -13,6 +13,10 @@ The summary has the keys of the normal run for the direction measured, and ``str
 ``nominal_vertices_coloured``, ``peak_rss_bytes`` (the process's peak resident memory) and
 ``points_per_second`` (file to summary).
 
+A reference with regions gives ``regions`` from per-region running sums (``services.regions.RegionTally``:
+a few numbers per region, none per sample), and a CAD nominal's tessellation deflection widens the bounds
+and the verdict, both as in the normal run.
+
 Refused in one line (``AbstandInputError``) where a streamed run would not be exact: the reference ->
 actual direction (it needs an index over every point of the scan), a normal cone (it needs the cloud's
 normals, estimated from neighbours over the whole scan), an alignment (its fit needs the whole scan).

@@ -365,7 +365,7 @@ def test_a_job_with_an_alignment_shows_its_pose_and_its_regions(api_url, stored_
         assert response.status_code == 202, response.text
         job = wait_job(client, response.json()["id"])[-1]
     assert job["state"] == "succeeded" and job["alignment"]["mode"] == "best_fit"
-    # regions as services.stats.region_statistics gives them for a reference with named regions (a STEP
+    # regions as services.regions.region_statistics gives them for a reference with named regions (a STEP
     # nominal's faces): added to this job's answer here, the flange's OBJ having none
     regions = [{"name": "bore", "area": 120.5, "count": 800, "min": -0.02, "mean": 0.001, "max": 0.03, "rms": 0.01,
                 "share_in_tolerance": 0.97, "verdict": {"pass": False, "outcome": "fail", "basis": "samples"},

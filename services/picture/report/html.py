@@ -275,7 +275,7 @@ REGION_COLUMNS = ("area", "count", "min", "mean", "max", "rms", "share_in_tolera
 
 
 def _regions(regions: list[dict]) -> str:
-    """The summary's ``regions`` (``services.stats.region_statistics``): one row per region of the reference."""
+    """The summary's ``regions`` (``services.regions.region_statistics``): one row per region of the reference."""
     with_verdict = any("verdict" in r for r in regions)
     head = ["region", *(k.replace("_", " ") for k in REGION_COLUMNS)] + (["verdict"] if with_verdict else [])
     rows = []
