@@ -93,20 +93,66 @@ class Decimation:
         return np.where(self.status == KEPT, self.distance, np.nan)
 
 
+BUCKET_SHIFT = 6  # samples are taken in buckets of 2**6 consecutive nominal faces (see _nearest_to_corners)
+
+
 @numba.njit(cache=True, nogil=True)
-def _nearest_to_corners(vertices, faces, index, closest, distance, kept, best_d2, best):  # pragma: no cover
+def _nearest_to_corners(vertices, faces, index, closest, distance, kept, first, shift, best_d2, best,
+                        best_row):  # pragma: no cover
+    """For each kept sample (row ``first + i``) and each corner ``v`` of its partner face: keep its distance in
+    ``best[v]`` where its closest point is nearer ``v`` than ``best_d2[v]``, or as near from an earlier row.
+
+    Where consecutive samples mostly change buckets of faces (``index >> shift``: a scan whose file order does
+    not follow the surface), they are visited grouped by bucket (a counting sort into packed copies), so that
+    the nominal's faces, vertices and per-vertex arrays are read nearly in order instead of at random; else
+    in file order. The (d2, row) order makes either the result of visiting them in file order, the first of
+    equally near ones winning."""
+    buckets = (faces.shape[0] >> shift) + 1
+    start = np.zeros(buckets + 1, np.int64)
+    changes, last = 0, -1
+    for i in range(len(index)):
+        if index[i] >= 0 and kept[i]:
+            b = index[i] >> shift
+            start[b + 1] += 1
+            changes += b != last
+            last = b
+    if 4 * changes < len(index):  # mostly in order already: the grouping would cost more than it saves
+        for i in range(len(index)):
+            t = index[i]
+            if t >= 0 and kept[i]:
+                _corners(vertices, faces, t, closest[i, 0], closest[i, 1], closest[i, 2], distance[i], first + i,
+                         best_d2, best, best_row)
+        return
+    for b in range(buckets):
+        start[b + 1] += start[b]
+    m = start[buckets]
+    point, value = np.empty((m, 3)), np.empty(m)
+    face, row = np.empty(m, np.int64), np.empty(m, np.int64)
     for i in range(len(index)):
         t = index[i]
-        if t < 0 or not kept[i]:
-            continue
-        for c in range(3):
-            v = faces[t, c]
-            d2 = 0.0
-            for k in range(3):
-                d2 += (closest[i, k] - vertices[v, k]) ** 2
-            if d2 < best_d2[v]:
-                best_d2[v] = d2
-                best[v] = distance[i]
+        if t >= 0 and kept[i]:
+            j = start[t >> shift]
+            start[t >> shift] = j + 1
+            point[j, 0], point[j, 1], point[j, 2] = closest[i, 0], closest[i, 1], closest[i, 2]
+            value[j], face[j], row[j] = distance[i], t, first + i
+    for j in range(m):
+        _corners(vertices, faces, face[j], point[j, 0], point[j, 1], point[j, 2], value[j], row[j], best_d2, best,
+                 best_row)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _corners(vertices, faces, t, x, y, z, value, row, best_d2, best, best_row):  # pragma: no cover
+    """One sample (closest point x y z on face t, its distance ``value``, its ``row``) against the face's corners."""
+    for c in range(3):
+        v = faces[t, c]
+        d2 = 0.0
+        d2 += (x - vertices[v, 0]) ** 2
+        d2 += (y - vertices[v, 1]) ** 2
+        d2 += (z - vertices[v, 2]) ** 2
+        if d2 < best_d2[v] or (d2 == best_d2[v] and row < best_row[v]):
+            best_d2[v] = d2
+            best[v] = value
+            best_row[v] = row
 
 
 class NominalColours:
@@ -117,13 +163,15 @@ class NominalColours:
         self.reference = reference
         self.best_d2 = np.full(len(reference.vertices), np.inf)
         self.best = np.full(len(reference.vertices), np.nan)
+        self.best_row = np.full(len(reference.vertices), np.iinfo(np.int64).max)
 
-    def add(self, result: DistanceResult, status: np.ndarray) -> None:
+    def add(self, result: DistanceResult, status: np.ndarray, first: int) -> None:
+        """One chunk's results (n,) and status (n,), its first sample's row ``first`` (rows grow chunk by chunk)."""
         faces = self.reference.faces
         if faces is None or not len(result.index):
             return
         _nearest_to_corners(self.reference.vertices, faces, result.index, result.closest, result.distance,
-                            status == KEPT, self.best_d2, self.best)
+                            status == KEPT, first, BUCKET_SHIFT, self.best_d2, self.best, self.best_row)
 
     @property
     def coloured(self) -> int:

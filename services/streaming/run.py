@@ -202,7 +202,7 @@ def run_streamed(reference: str | Path, actual: str | Path, preset: Preset, out_
         normals = None if chunk.normals is None else chunk.normals[pick]
         shown.add(written, points, measured, state, normals, None if chunk.colors is None else chunk.colors[pick])
         if preset.distance.mode == "surface":
-            colours.add(measured, state)
+            colours.add(measured, state, written)
         written += n
         report("distances", min(1.0, (first + len(chunk.points)) / max(source.count, 1)))
         tick = time.perf_counter()

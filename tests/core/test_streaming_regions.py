@@ -173,3 +173,49 @@ def test_a_streamed_scan_against_a_step_nominal_equals_the_in_memory_run(step_sc
     moved = streamed["regions"][front]
     assert moved["mean"] == pytest.approx(OFFSET, abs=1e-9) and moved["verdict"]["outcome"] == outcome
     assert len(streamed["regions"]) == 10 and all(r["count"] > 100 for r in streamed["regions"])
+
+
+# ------------------------------------------------------------------------------------------------- colours
+
+
+@pytest.mark.parametrize("sweep", [False, True])
+def test_the_nominal_colours_are_those_of_the_samples_in_file_order_whatever_the_chunks(tmp_path, sweep):
+    """NominalColours visits a chunk's samples grouped by face where they come in no order of the surface; its
+    result must be that of the plain rule in file order: per vertex, the first sample whose closest point on a
+    face of the vertex is strictly nearest."""
+    from services.distance.engine import DistanceResult, surface_distances
+    from services.streaming.picture import BUCKET_SHIFT, NominalColours
+
+    reference = load_surface(grouped_sphere(tmp_path, groups=1))
+    once = surface_distances(cloud(3000, seed=8, noise=0.02)[0], reference.vertices, reference.faces)
+    # every sample twice, the twin 1.0 further: equally near every corner, so only the tie-break tells them apart
+    closest, index = np.vstack([once.closest] * 2), np.concatenate([once.index] * 2)
+    distance = np.concatenate([once.distance, once.distance + 1.0])
+    if sweep:  # the samples in the order of their faces, as a scanner's sweep has them (the kernel's other path)
+        order = np.argsort(index, kind="stable")
+        closest, index, distance = closest[order], index[order], distance[order]
+    # and a tie across the kernel's face buckets: two samples exactly at vertex 0, the first in file order on a
+    # face of a later bucket (the buckets' order alone would let the second win)
+    around = np.flatnonzero((reference.faces == 0).any(axis=1))
+    late, early = around.max(), around.min()
+    assert late >> BUCKET_SHIFT != early >> BUCKET_SHIFT
+    closest = np.vstack([closest, reference.vertices[[0, 0]]])
+    index, distance = np.r_[index, late, early], np.r_[distance, 5.0, 6.0]
+    status = np.where(np.random.default_rng(2).random(6002) < 0.1, 3, KEPT).astype(np.uint8)
+    status[-2:] = KEPT
+    want_d2, want = np.full(len(reference.vertices), np.inf), np.full(len(reference.vertices), np.nan)
+    for i in np.flatnonzero(status == KEPT):  # the plain rule, in file order
+        for v in reference.faces[index[i]]:
+            d2 = 0.0
+            for k in range(3):
+                d2 += (closest[i, k] - reference.vertices[v, k]) ** 2
+            if d2 < want_d2[v]:
+                want_d2[v], want[v] = d2, distance[i]
+    assert np.isfinite(want).all() and (want > 0.5).any() and (want < 0.5).any()  # twins won where first excluded
+    assert want[0] == 5.0
+    for chunk in (6002, 1001, 7):
+        colours = NominalColours(reference)
+        for first in range(0, 6002, chunk):
+            part = slice(first, first + chunk)
+            colours.add(DistanceResult(distance[part], closest[part], index[part]), status[part], first)
+        assert np.array_equal(colours.best, want) and np.array_equal(colours.best_d2, want_d2), chunk
