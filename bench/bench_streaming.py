@@ -9,7 +9,7 @@ child's timings, throughput and peak RSS (``VmHWM`` of the child: its own high-w
 
 With ``--regions N`` the nominal's faces carry a PLY face property ``region`` (N sectors around the torus's
 axis) and the run is made ``--rounds`` times with the summary's regions and without (``regions: false``),
-interleaved, one row per run with the load average at its start and end.
+interleaved, one row per run with the run's CPU seconds (all threads) and the load average at its start and end.
 
     PYTHONPATH=$PWD python bench/bench_streaming.py --points 20000000                 # CI-friendly
     PYTHONPATH=$PWD nice -n 10 python bench/bench_streaming.py --points 100000000     # 2.4 GB scan
@@ -94,13 +94,13 @@ def child(reference: str, actual: str, out: str, points: int, chunk: int, region
     # ABSTAND_MAX_SAMPLES, a limit of the in-memory samples' size)
     preset = resolve("asymmetric", {"sampling": {"include_vertices": True},
                                     "streaming": {"enabled": True, "chunk_size": chunk}, "regions": regions})
-    clock = time.perf_counter()
+    clock, cpu = time.perf_counter(), time.process_time()
     summary = compare(reference, actual, preset, out)
-    wall = time.perf_counter() - clock
+    wall, cpu = time.perf_counter() - clock, time.process_time() - cpu
     status = Path("/proc/self/status").read_text()
     peak = int(next(line for line in status.splitlines() if line.startswith("VmHWM:")).split()[1]) * 1024
     d = summary["directions"]["actual_to_reference"]
-    print(json.dumps({"wall": wall, "peak_rss": peak, "timings": summary["timings"], "streaming": summary["streaming"],
+    print(json.dumps({"wall": wall, "cpu": cpu, "peak_rss": peak, "timings": summary["timings"], "streaming": summary["streaming"],
                       "count": d["count"], "mean": d["mean"], "p90": d["p90"], "max": d["max"],
                       "regions": None if summary["regions"] is None else len(summary["regions"]),
                       "exports": [a["name"] for a in summary["artifacts"]]}))
@@ -148,7 +148,8 @@ def main() -> None:
                   f"{result['regions'] or '-'} | {args.chunk:,} | {t['total']:.1f} | "
                   f"{args.points / t['total'] / 1e6:.2f} | {t['reading']:.1f} | "
                   f"{t['distances'] - t['reading']:.1f} | {t['statistics']:.1f} | {t.get('exporting', 0):.1f} | "
-                  f"{result['peak_rss'] / 2**30:.2f} | {load:.1f}-{os.getloadavg()[0]:.1f} |", flush=True)
+                  f"{result['peak_rss'] / 2**30:.2f} | {result['cpu']:.1f} | {load:.1f}-{os.getloadavg()[0]:.1f} |",
+                  flush=True)
             print(json.dumps(result, indent=1), file=sys.stderr)
     finally:
         if not args.keep:
