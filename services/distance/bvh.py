@@ -6,6 +6,8 @@ Morton-ordered points: each query starts with the previous query's closest trian
 so most of the tree is pruned by squared box distance at once, and a triangle whose plane is already
 farther than the best point found is skipped before the exact point-triangle test. A cone search whose
 warm start misses is first bounded by where the cone's axis line meets the mesh (a ray cast in the tree).
+Of equally near triangles a query's partner is the first in the tree, so it does not depend on the warm
+start, nor on which other queries share its batch.
 """
 
 from __future__ import annotations
@@ -249,7 +251,9 @@ def _search(box, cbox, right, start, count, tri, stack_n, stack_d, px, py, pz, u
                     f = -1
                 else:
                     d2, x, y, z, f = closest_point(tri, t, px, py, pz)
-                if d2 < best or (bt < 0 and d2 <= best and d2 < math.inf):
+                # of equally near triangles the first in the tree, whichever the warm start found: a sample on
+                # an edge gets the same partner in every batch (its region, in a streamed run as in one pass)
+                if d2 < best or (d2 <= best and d2 < math.inf and (bt < 0 or t < bt)):
                     best, bt, bf, cx, cy, cz = d2, t, f, x, y, z
             continue
         left = node + 1
