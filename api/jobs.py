@@ -29,6 +29,7 @@ from .problems import Problem
 router = APIRouter(prefix="/v1", tags=["jobs"])
 log = logging.getLogger("abstand.api")
 SAFE_SUFFIX = re.compile(r"^\.[A-Za-z0-9]{1,8}$")
+RETRY_AFTER = 2  # s: an artifact still being written (the QA line's exports take a few seconds)
 
 
 class StageProgress(BaseModel):
@@ -62,6 +63,12 @@ class Job(BaseModel):
     note: str | None = None
     webhook: dict[str, Any] | None = None  # {"url", "state", "attempts": [{"attempt", "at", "status_code", "error"}]}
     expired: list[dict[str, Any]] = []  # artifacts the retention policy deleted: {"name", "kind", "size", "expired_at"}
+    # a succeeded job's exports: "writing" (exports_pending still to come), "stored", "failed" (exports_error), "none"
+    exports: str | None = None
+    exports_pending: list[str] = []
+    exports_error: dict[str, Any] | None = None
+    exports_warnings: list[str] = []
+    picture: dict[str, Any] | None = None  # what the exports drew (colours, groups, glyphs), once stored
 
 
 SUBMIT_BODY = {
@@ -324,6 +331,9 @@ def get_artifact(job_id: str, name: str, request: Request, tenant: str = Depends
         raise Problem("artifact-expired", f"artifact {name!r} of job {job_id} was deleted on {gone['expired_at']} "
                       f"by the retention policy ({gone['kind']})", expired_at=gone["expired_at"])
     if name not in {item["name"] for item in manifest["artifacts"]}:
+        if jobs.exports_writing(manifest) and name in manifest.get("exports_pending", []):
+            raise Problem("artifact-not-ready", f"artifact {name!r} of job {job_id} is still being written (the "
+                          "job's exports: writing); ask again later", headers={"Retry-After": str(RETRY_AFTER)})
         raise Problem("unknown-artifact", f"job {job_id} has no artifact {name!r}")
     try:
         body = storage_errors(runtime.store.open, jobs.artifact_key(tenant, job_id, name))

@@ -32,6 +32,7 @@ PROBLEMS = {
     "method-not-allowed": (405, "Method not allowed"),
     "idempotency-conflict": (409, "The same Idempotency-Key is in flight"),
     "job-finished": (409, "The job has already finished"),
+    "artifact-not-ready": (409, "The artifact is still being written"),
     "artifact-expired": (410, "The artifact was deleted by the retention policy"),
     "upload-too-large": (413, "The upload is over the size limit"),
     "unsupported-media-type": (415, "Unsupported content type"),

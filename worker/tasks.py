@@ -16,7 +16,7 @@ from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
 from services import jobs
 from services.errors import AbstandInputError, LiveUnavailable, PresetError, StorageError
-from services.jobs.endings import fail, finish
+from services.jobs.endings import end_exports, fail, finish
 from services.jobs.index import writes as index_writes
 from services.jobs.live import LiveState, quietly
 from services.jobs.producer import RUN_JOB
@@ -163,7 +163,7 @@ def register(app: Celery) -> None:
 def run_job_task(self: Task, job: dict) -> str:
     started = time.monotonic()
     try:
-        owner, starts = _start(self.app.abstand, job)
+        owner, starts, numbers = _start(self.app.abstand, job)
     except LiveUnavailable as exc:  # Redis went away between delivery and start: hand the message back
         raise Reject(str(exc), requeue=True) from None
     except SoftTimeLimitExceeded:  # the limit counts from delivery: a job must not end unrecorded
@@ -171,46 +171,59 @@ def run_job_task(self: Task, job: dict) -> str:
              f"the job ran longer than its time limit of {self.app.abstand.settings.soft_time_limit} s")
         return "failed"
     if owner is None:
-        return starts
-    return _run(self.app.abstand, job, owner, starts, started)
+        return str(starts)
+    return _run(self.app.abstand, job, owner, int(starts), started, numbers)
 
 
-def _start(runtime: Runtime, job: dict) -> tuple[str | None, int | str]:
-    """Take the job's lease and count the start: (owner, starts), or (None, why not) to skip it."""
+def _start(runtime: Runtime, job: dict) -> tuple[str | None, int | str, dict | None]:
+    """Take the job's lease and count the start: (owner, starts, numbers), or (None, why not, None) to skip
+    it. ``numbers`` is the stored manifest of a job that succeeded while its exports were being written
+    when its worker was lost: only its exports are to be written again."""
     settings, live, store = runtime.settings, runtime.live, runtime.store
     job_id = job["id"]
     record = live.get(job_id)
-    if record and record.get("state") in jobs.TERMINAL:
-        return None, f"skipped: already {record['state']}"
+    if record and record.get("state") in jobs.TERMINAL and record.get("exports") != "writing":
+        return None, f"skipped: already {record['state']}", None
     try:
         manifest = jobs.Retrying.from_settings(settings)(
             jobs.read_manifest, store, job["tenant"], job_id)
     except StorageError as exc:
         fail(runtime, job, "storage-unavailable", f"object storage failed {settings.storage_attempts} times in a "
              f"row: {exc}")
-        return None, "failed: storage unavailable"
-    if manifest is not None:
-        return None, "skipped: has a manifest"
+        return None, "failed: storage unavailable", None
+    if manifest is not None and not jobs.exports_writing(manifest):
+        return None, "skipped: has a manifest", None
     owner = f"{HOST}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
     if not live.acquire_lease(job_id, owner, settings.heartbeat_timeout):
         old = live.lease_owner(job_id)
         if not (_dead_here(old) and live.steal_lease(job_id, old, owner, settings.heartbeat_timeout)):
-            return None, "skipped: running elsewhere"  # its holder renews the lease; if it dies, the watchdog acts
+            # its holder renews the lease; if it dies, the watchdog acts
+            return None, "skipped: running elsewhere", None
     starts = live.count_start(job_id)
-    if starts > settings.max_deliveries:
+    if starts > settings.max_deliveries:  # with its numbers stored, fail() fails its exports alone
         fail(runtime, job, "worker-lost", f"the job's worker died {starts - 1} times while running it (killed, "
              f"e.g. out of memory); not started again", attempts=starts - 1)
         live.release_lease(job_id, owner)
-        return None, "failed: worker lost too often"
+        return None, "failed: worker lost too often", None
+    if manifest is not None:  # succeeded: the job stays so for listing and trends while its exports are redone
+        live.update(job_id, exports="writing", worker=owner, note=f"writing its exports again (start {starts})")
+        live.mark_running(job_id, True)
+        return owner, starts, manifest
     started_at = jobs.now()
     live.update(job_id, state="running", started_at=started_at, attempts=starts, worker=owner,
                 progress={"stage": "fetching", "fraction": 0.0, "overall": 0.0})
     index_writes.started(runtime, job, started_at, starts)
     live.mark_running(job_id, True)
-    return owner, starts
+    return owner, starts, None
 
 
-def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -> str:
+def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float, numbers: dict | None = None) -> str:
+    """Run the job (or, given its stored ``numbers``, its exports alone) and record how it ends.
+
+    The job is recorded succeeded as soon as its numbers are stored; the exports follow under the same
+    lease and heartbeat, and whatever stops them (the time limit, the store, a bug) fails the exports
+    alone (:func:`services.jobs.endings.end_exports`), never the job.
+    """
     settings, live, store = runtime.settings, runtime.live, runtime.store
     job_id = job["id"]
     heartbeat = Heartbeat(live, job_id, owner, settings)
@@ -219,6 +232,16 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
     reporter = Reporter(live, job_id, owner, jobs.job_stages(None), settings, started, soft_limit)
     timed_out = f"the job ran longer than its time limit of {settings.soft_time_limit} s"
     measure = SharedMeasure(runtime, job, owner)
+    reported = [numbers]  # the numbers' manifest once the job is recorded succeeded
+
+    def record_numbers(manifest: dict) -> None:
+        soft_limit.hold()  # its results are complete: a limit reached while they are recorded does not undo them
+        quietly(live.update, job_id, progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
+        finish(runtime, manifest, job.get("queue"))
+        reported[0] = manifest
+        if jobs.exports_writing(manifest):
+            soft_limit.release()  # the exports may meet the limit: they fail alone (our deadline sees it too)
+
     try:  # everything from here on, imports included, may meet the time limit: the finally must run
         preset = _preset_or_none(job, settings)  # a bad preset fails in run_job, with the reason
         if preset is not None:
@@ -227,30 +250,26 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
         job = dict(job, attempt=starts)
         manifest = jobs.run_job(job, store, reporter, attempts=settings.storage_attempts,
                                 backoff=settings.storage_backoff, measure=measure,
-                                caches=runtime.caches, limits=settings)
-        soft_limit.hold()  # its results are complete: a limit reached while they are recorded does not undo them
-        quietly(live.update, job_id, progress={"stage": "uploading", "fraction": 1.0, "overall": 1.0})
-        finish(runtime, manifest, job.get("queue"))
+                                caches=runtime.caches, limits=settings, on_numbers=record_numbers,
+                                numbers=numbers)
+        soft_limit.hold()  # the exports are stored: their recording is not cut short either
+        if manifest.get("exports") == "stored":
+            end_exports(runtime, manifest, job.get("queue"))
         return "succeeded"
     except JobCancelled:
         soft_limit.hold()
         fail(runtime, job, "cancelled", "cancelled on request", state="cancelled", attempts=starts)
     except Exception as exc:
         soft_limit.hold()
-        if reporter.expired() or _from_time_limit(exc):
-            # Celery's signal may surface as another error: a parser's broad except makes it a "bad file",
-            # a compiled kernel interrupted by it returns a SystemError caused by it.
-            fail(runtime, job, "time-limit", timed_out, attempts=starts)
-        elif isinstance(exc, PresetError):  # e.g. sampling.density giving more samples than the limit
-            fail(runtime, job, "invalid-preset", str(exc), attempts=starts)
-        elif isinstance(exc, AbstandInputError):
-            fail(runtime, job, "invalid-input", str(exc), attempts=starts)
-        elif isinstance(exc, StorageError):
-            fail(runtime, job, "storage-unavailable",
-                 f"object storage failed {settings.storage_attempts} times in a row: {exc}", attempts=starts)
-        else:  # a bug of ours: fail the job with the reason rather than redeliver it forever
+        problem, detail = _why(exc, reporter, timed_out, settings)
+        if reported[0] is not None:  # succeeded already: its exports failed
+            if problem == "internal-error":
+                log.exception("job %s: its exports failed unexpectedly", job_id)
+            end_exports(runtime, jobs.exports_failed(reported[0], problem, detail), job.get("queue"))
+            return "succeeded"
+        if problem == "internal-error":  # a bug of ours: fail the job with the reason rather than redeliver it
             log.exception("job %s failed unexpectedly", job_id)
-            fail(runtime, job, "internal-error", f"internal error: {type(exc).__name__}: {exc}", attempts=starts)
+        fail(runtime, job, problem, detail, attempts=starts)
     finally:
         heartbeat.stopped.set()
         quietly(live.mark_running, job_id, False)
@@ -258,6 +277,21 @@ def _run(runtime: Runtime, job: dict, owner: str, starts: int, started: float) -
         measure.clean_up()  # the job has ended: its parts are in its artifacts, or no longer wanted
         soft_limit.release()
     return "failed"
+
+
+def _why(exc: Exception, reporter: Reporter, timed_out: str, settings: Settings) -> tuple[str, str]:
+    """The problem slug and detail of what stopped a job (or its exports)."""
+    if reporter.expired() or _from_time_limit(exc):
+        # Celery's signal may surface as another error: a parser's broad except makes it a "bad file",
+        # a compiled kernel interrupted by it returns a SystemError caused by it.
+        return "time-limit", timed_out
+    if isinstance(exc, PresetError):  # e.g. sampling.density giving more samples than the limit
+        return "invalid-preset", str(exc)
+    if isinstance(exc, AbstandInputError):
+        return "invalid-input", str(exc)
+    if isinstance(exc, StorageError):
+        return "storage-unavailable", f"object storage failed {settings.storage_attempts} times in a row: {exc}"
+    return "internal-error", f"internal error: {type(exc).__name__}: {exc}"
 
 
 def _preset_or_none(job: dict, settings: Settings) -> Preset | None:

@@ -1,4 +1,5 @@
-"""Finds jobs whose worker died whole (no lease renewal) and queues them again.
+"""Finds jobs whose worker died whole (no lease renewal) and queues them again (a succeeded job's
+exports, when they were being written: the job's start then writes them alone).
 
 Redis would only redeliver such a job after the visibility timeout (an hour by default); every worker
 runs this thread, and one of them re-queues a job within ``heartbeat_timeout + watchdog_interval``.
@@ -78,7 +79,8 @@ class Watchdog(threading.Thread):
         recovered = []
         for job_id in live.running():
             record = live.get(job_id)
-            if not record or record.get("state") != "running" or not record.get("job"):
+            busy = record and (record.get("state") == "running" or record.get("exports") == "writing")
+            if not busy or not record.get("job"):
                 live.mark_running(job_id, False)
                 continue
             if live.lease_owner(job_id) is not None or not live.claim_recovery(job_id, settings.heartbeat_timeout):
@@ -92,6 +94,12 @@ class Watchdog(threading.Thread):
         job = record["job"]
         live.mark_running(job_id, False)
         manifest = jobs.read_manifest(store, job["tenant"], job_id)
+        if jobs.exports_writing(manifest):  # succeeded, and its exports were lost with their worker: redo them
+            log.warning("job %s: its worker %s stopped renewing the lease while writing the exports; queueing "
+                        "them again", job_id, record.get("worker"))
+            live.update(job_id, exports="writing", note="exports queued again: their worker stopped answering")
+            self.runtime.producer.send_job(job, job.get("queue") or settings.queue)
+            return
         if manifest is not None:  # it finished, but Redis missed the news (and perhaps its webhook too)
             live.update(job_id, state=manifest["state"], finished_at=manifest["finished_at"])
             webhooks.job_recovered(self.runtime, manifest, job.get("queue"))

@@ -21,12 +21,23 @@ from services.jobs.storage import ObjectNotFound, Storage
 log = logging.getLogger("abstand.jobs")
 
 MANIFEST_VERSION = 1
+# A succeeded job's exports (``manifest["exports"]``): none asked; being drawn and uploaded (the numbers are
+# stored: the job is done for listing, trends and its verdict); all stored; failed (``exports_error`` says why).
+EXPORTS_NONE, EXPORTS_WRITING, EXPORTS_STORED, EXPORTS_FAILED = "none", "writing", "stored", "failed"
 
 
 def build_manifest(job: dict, state: str, *, started_at: str | None = None, preset: dict | None = None,
                    summary: dict | None = None, artifacts: list | None = None, timings: dict | None = None,
-                   error: dict | None = None, storage_retries: int = 0, attempts: int | None = None) -> dict:
-    """The record of a finished job: everything the status route shows, from the store alone."""
+                   error: dict | None = None, storage_retries: int = 0, attempts: int | None = None,
+                   exports_pending: list[str] | None = None) -> dict:
+    """The record of a finished job: everything the status route shows, from the store alone.
+
+    A succeeded job's ``exports`` is "writing" with ``exports_pending`` (the artifact names still to
+    come) when there are any, else "none"; :func:`exports_stored` and :func:`exports_failed` end them.
+    """
+    exports = None
+    if state == "succeeded":
+        exports = EXPORTS_WRITING if exports_pending else EXPORTS_NONE
     return {
         "manifest_version": MANIFEST_VERSION,
         "id": job["id"],
@@ -44,13 +55,45 @@ def build_manifest(job: dict, state: str, *, started_at: str | None = None, pres
         "error": error,
         "storage_retries": storage_retries,
         "attempts": attempts if attempts is not None else job.get("attempt"),
+        "exports": exports,
+        "exports_pending": list(exports_pending or []) if exports == EXPORTS_WRITING else [],
+        "exports_error": None,
+        "picture": None,
     }
 
 
+def exports_writing(manifest: dict | None) -> bool:
+    """Whether ``manifest`` is a succeeded job's whose exports are still being written."""
+    return bool(manifest) and manifest.get("state") == "succeeded" and manifest.get("exports") == EXPORTS_WRITING
+
+
+def exports_stored(manifest: dict, exported: list[dict], picture: dict | None, warnings: list[str],
+                   timings: dict[str, float]) -> dict:
+    """The manifest once every export is stored: ``exported`` joins ``artifacts``, the picture's record
+    (``summary["picture"]`` of a comparison) is ``picture``, the exports' own warnings ``exports_warnings``,
+    and ``timings`` gains the exports' stages. The summary, the verdict and ``finished_at`` stay as reported."""
+    names = {item["name"] for item in exported}
+    artifacts = sorted([a for a in manifest["artifacts"] if a["name"] not in names] + exported,
+                       key=lambda item: item["name"])
+    return dict(manifest, exports=EXPORTS_STORED, exports_pending=[], exports_error=None, artifacts=artifacts,
+                picture=picture, exports_warnings=warnings,
+                timings=dict(manifest.get("timings") or {}, **{k: round(v, 6) for k, v in timings.items()}))
+
+
+def exports_failed(manifest: dict, problem: str, detail: str) -> dict:
+    """The manifest once its exports have failed (``problem``: a slug, as a failed job's ``error``); the
+    job stays succeeded with its numbers, and no export is listed."""
+    return dict(manifest, exports=EXPORTS_FAILED, exports_pending=[],
+                exports_error={"type": problem, "detail": detail})
+
+
 def write_manifest(store: Storage, manifest: dict) -> int:
-    """Write the job's manifest (its presence marks the job ended), then take it off the accepted list."""
+    """Write the job's manifest (its presence marks the job ended), then take it off the accepted list
+    (once its exports are written, if it has any)."""
     data = json.dumps(manifest, indent=2, allow_nan=False).encode()
     size = store.put_bytes(manifest_key(manifest["tenant"], manifest["id"]), data)
+    if exports_writing(manifest):  # not ended for good: a job Redis lost is still found (endings.requeue_lost)
+        return size
     try:
         forget_accepted(store, manifest["tenant"], manifest["id"])
     except StorageError as exc:  # the watchdog finds the manifest and clears the entry later
@@ -92,13 +135,18 @@ def status_from_manifest(manifest: dict, store: Storage, presign_expires: int,
         artifacts.append(dict(item, url=url))
     done = manifest["state"] == "succeeded"
     summary = manifest.get("summary")
+    # a manifest from before exports left the path to succeeded had every artifact stored at its end
+    exports = manifest.get("exports", EXPORTS_STORED if done else None)
     return {"id": job_id, "state": manifest["state"], "labels": manifest.get("labels") or {},
             "created_at": manifest.get("created_at"), "started_at": manifest.get("started_at"),
             "finished_at": manifest.get("finished_at"), "attempts": manifest.get("attempts"),
             "progress": {"stage": "uploading", "fraction": 1.0, "overall": 1.0} if done else None,
             "timings": manifest.get("timings") or {}, "summary": summary,
             "verdict": (summary or {}).get("verdict"), "alignment": (summary or {}).get("alignment"),
-            "artifacts": artifacts, "error": manifest.get("error"), "expired": manifest.get("expired") or []}
+            "artifacts": artifacts, "error": manifest.get("error"), "expired": manifest.get("expired") or [],
+            "exports": exports, "exports_pending": manifest.get("exports_pending") or [],
+            "exports_error": manifest.get("exports_error"), "exports_warnings": manifest.get("exports_warnings") or [],
+            "picture": manifest.get("picture")}
 
 
 

@@ -7,6 +7,7 @@ No queue or HTTP code here.
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import tempfile
@@ -18,7 +19,7 @@ from pathlib import Path, PurePosixPath
 
 from services.errors import AbstandInputError, PresetError
 from services.jobs.inputs import input_name
-from services.jobs.manifests import build_manifest
+from services.jobs.manifests import build_manifest, exports_stored
 from services.jobs.settings import Settings
 from services.jobs.spec import JobSpec, artifact_key, input_key, job_preset, now
 from services.jobs.storage import Storage, StorageError
@@ -58,9 +59,17 @@ class Retrying:
 
 def run_job(job: dict, store: Storage, progress: Progress | None = None, *, attempts: int = 4,
             backoff: float = 1.0, max_input_bytes: int | None = None, measure=None, caches=None,
-            limits: Limits | None = None) -> dict:
-    """Run one job: fetch its inputs, compare, upload every artifact; return its manifest, to be written
-    last (:func:`services.jobs.endings.finish`, which holds it while the store is down).
+            limits: Limits | None = None, on_numbers: Callable[[dict], None] | None = None,
+            numbers: dict | None = None) -> dict:
+    """Run one job: fetch its inputs, compare, store the numbers, then draw and store the exports; return
+    its final manifest, to be written last (:func:`services.jobs.endings.finish`, which holds it while the
+    store is down).
+
+    The numbers (the summary with its verdict, ``summary.json``, the per-sample arrays) are uploaded first
+    and make a manifest of their own, ``succeeded`` with ``exports`` "writing" and the names still to come
+    (``exports_pending``), or "none" when the preset asks for no export; ``on_numbers`` is called with
+    it before the exports are drawn, so the caller can record the job's end at once. The manifest returned
+    then has ``exports`` "stored" (:func:`services.jobs.manifests.exports_stored`).
 
     Parameters
     ----------
@@ -68,7 +77,7 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         ``{"id", "tenant", "spec": JobSpec dict, "created_at"}`` as the API queued it.
     store : Storage
     progress : callable(stage, fraction), optional
-        Stages ``fetching``, the pipeline's, then ``uploading``.
+        Stages ``fetching``, the pipeline's, ``uploading``; then ``exporting`` and ``uploading`` again.
     attempts, backoff
         Storage calls are tried ``attempts`` times, waiting ``backoff * 2**n`` seconds between.
     measure : callable, optional
@@ -77,6 +86,12 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         Surfaces and indexes kept between the process's jobs; default: none kept.
     limits : services.limits.Limits, optional
         The work-size limits (the worker's :class:`~services.jobs.settings.Settings`); default: the environment.
+    on_numbers : callable(manifest), optional
+        Called with the numbers' manifest once they are stored, before the exports are drawn.
+    numbers : dict, optional
+        The stored manifest of a job whose exports were being written when its worker was lost: redo the
+        exports only. The comparison is measured again (deterministically, from the stored inputs) to
+        draw them; nothing of its numbers is stored, and the manifest's summary stays as reported.
 
     Raises
     ------
@@ -84,8 +99,12 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         Bad spec, preset or input file; the message names the key and the problem. Not worth a retry.
     StorageError
         The store failed ``attempts`` times in a row.
+
+    An exception raised after ``on_numbers`` was called concerns the exports alone: the caller records it
+    with :func:`services.jobs.manifests.exports_failed`.
     """
-    from services.pipeline import measure_here, run_comparison  # pulls in the compiled distance engine
+    from services.picture.export import export_names
+    from services.pipeline import draw_exports, measure_comparison, measure_here
 
     report = progress or (lambda stage, fraction: None)
     job_id, tenant = job["id"], job["tenant"]
@@ -93,29 +112,63 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
     retry = Retrying(attempts, backoff)
     started, clock = now(), time.perf_counter()
     timings: dict[str, float] = {}
+    key = lambda name: artifact_key(tenant, job_id, name)  # noqa: E731 - one line, used twice
     with tempfile.TemporaryDirectory(prefix=f"abstand-{job_id}-") as tmp:
         inputs = fetch_inputs(job, store, Path(tmp), retry, report)
         timings["fetching"] = time.perf_counter() - clock
-        out_dir = Path(tmp, "out")
-        with Uploads(store, out_dir, lambda name: artifact_key(tenant, job_id, name), retry) as uploads:
-            with inputs.naming_stored_objects():
-                summary = run_comparison(inputs.local["reference"], inputs.local["actual"], preset, out_dir,
-                                         report, max_bytes=max_input_bytes, measure=measure or measure_here,
-                                         on_artifact=uploads.add, caches=caches, limits=limits,
-                                         labels=job["spec"].get("labels"))
-            for side, key in inputs.keys.items():  # name the stored object, not the worker's temporary copy
-                summary["inputs"][side]["path"] = f"{store.url}/{key}"
-            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+        with inputs.naming_stored_objects():
+            measured = measure_comparison(inputs.local["reference"], inputs.local["actual"], preset, report,
+                                          max_bytes=max_input_bytes, measure=measure or measure_here,
+                                          caches=caches, limits=limits)
+        if numbers is None:
+            numbers = _store_numbers(job, store, measured, inputs, Path(tmp, "out"), retry, report, timings,
+                                     export_names(preset, list(measured.results)), started, clock)
+            if on_numbers is not None:
+                on_numbers(numbers)
+        if not numbers.get("exports_pending"):
+            return numbers
+        out_dir = Path(tmp, "exports")
+        out_dir.mkdir()
+        drawn = copy.deepcopy(numbers["summary"])  # the exports record themselves in it; the stored one stays
+        clock = time.perf_counter()
+        with Uploads(store, out_dir, key, retry) as uploads:
+            draw_exports(measured, drawn, out_dir, report, on_artifact=uploads.add, labels=job["spec"].get("labels"))
             clock_upload = time.perf_counter()
-            artifacts = uploads.finish(lambda fraction: report("uploading", fraction))
-            # what was left to upload once the comparison had finished (the rest went while it ran)
-            timings["uploading"] = time.perf_counter() - clock_upload
-    timings.update({k: v for k, v in summary.get("timings", {}).items() if k != "total"})
+            exported = uploads.finish(lambda fraction: report("uploading", fraction))
+    done = time.perf_counter()
+    spent = {"exporting": measured.timings["exporting"], "exports_uploading": done - clock_upload,
+             "exports_total": done - clock}
+    warnings = [w for w in drawn.get("warnings", []) if w not in numbers["summary"].get("warnings", [])]
+    return exports_stored(numbers, exported, drawn.get("picture"), warnings, spent)
+
+
+def _store_numbers(job: dict, store: Storage, measured, inputs: Inputs, out_dir: Path, retry: Retrying,
+                   report: Progress, timings: dict[str, float], pending: list[str], started: str,
+                   clock: float) -> dict:
+    """Upload the summary and the per-sample arrays of ``measured``; the numbers' manifest."""
+    from services.pipeline import write_samples
+
+    summary = measured.summary
+    out_dir.mkdir()
+    key = lambda name: artifact_key(job["tenant"], job["id"], name)  # noqa: E731
+    with Uploads(store, out_dir, key, retry) as uploads:
+        samples = write_samples(measured, out_dir, uploads.add)
+        for side, stored in inputs.keys.items():  # name the stored object, not the worker's temporary copy
+            summary["inputs"][side]["path"] = f"{store.url}/{stored}"
+        summary["timings"] = {k: round(v, 6) for k, v in
+                              dict(measured.timings, total=time.perf_counter() - measured.started).items()}
+        summary["artifacts"] = samples + [{"name": "summary.json", "content_type": "application/json"}]
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+        clock_upload = time.perf_counter()
+        artifacts = uploads.finish(lambda fraction: report("uploading", fraction))
+        # what was left to upload once the comparison had finished (the rest went while it ran)
+        timings["uploading"] = time.perf_counter() - clock_upload
+    timings.update({k: v for k, v in measured.timings.items() if k != "total"})
     timings["total"] = time.perf_counter() - clock
-    manifest = build_manifest(job, "succeeded", started_at=started, preset=preset.model_dump(mode="json"),
-                              summary=summary, artifacts=artifacts, timings=timings,
-                              storage_retries=retry.retries)
-    return manifest
+    preset = measured.preset.model_dump(mode="json")
+    return build_manifest(job, "succeeded", started_at=started, preset=preset, summary=summary,
+                          artifacts=artifacts, timings=timings, storage_retries=retry.retries,
+                          exports_pending=pending)
 
 
 class Inputs:

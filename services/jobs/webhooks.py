@@ -1,4 +1,5 @@
-"""Webhooks: when a job ends, POST its status to its ``callback_url``, signed, retried with backoff.
+"""Webhooks: when a job ends, POST its status to its ``callback_url``, signed, retried with backoff; a
+succeeded job's once its exports are stored or failed (so its receiver finds every artifact listed).
 
 Each delivery attempt is a task of its own (``abstand.deliver_webhook``, run by ``worker/``) on a queue
 beside the job's, ``<queue>.webhooks``, that every worker also consumes: Celery takes from its queues in
@@ -61,10 +62,21 @@ def job_ended(runtime: Runtime, manifest: dict, queue: str | None = None) -> Non
     index_writes.ended(runtime, manifest)
     spec = manifest.get("spec") or {}
     queue = queue or runtime.settings.queue
-    if subscribed(spec, f"job.{manifest['state']}"):
+    # a job whose exports are being written gets its webhook when they end (exports_ended): its receiver
+    # finds every artifact listed; the trend alarm is the numbers' and goes now
+    if subscribed(spec, f"job.{manifest['state']}") and not jobs.exports_writing(manifest):
         runtime.producer.send_webhook([manifest["tenant"], manifest["id"], 1, queue])
     if subscribed(spec, ALARM) and manifest["state"] == "succeeded":
         trend_alarm(runtime, manifest, queue)
+
+
+def exports_ended(runtime: Runtime, manifest: dict, queue: str | None = None) -> None:
+    """A succeeded job's exports stored or failed (its manifest rewritten): its index row again (the
+    artifacts' bytes), and the job's webhook (``job.succeeded``, carrying ``exports``) if its callback
+    gets it."""
+    index_writes.ended(runtime, manifest)
+    if subscribed(manifest.get("spec") or {}, f"job.{manifest['state']}"):
+        runtime.producer.send_webhook([manifest["tenant"], manifest["id"], 1, queue or runtime.settings.queue])
 
 
 def trend_alarm(runtime: Runtime, manifest: dict, queue: str) -> bool:
@@ -105,8 +117,8 @@ def job_recovered(runtime: Runtime, manifest: dict, queue: str | None = None) ->
     Returns whether it queued one.
     """
     index_writes.ended(runtime, manifest)
-    if not subscribed(manifest.get("spec") or {}, f"job.{manifest['state']}"):
-        return False
+    if not subscribed(manifest.get("spec") or {}, f"job.{manifest['state']}") or jobs.exports_writing(manifest):
+        return False  # not wanted; or sent when its exports end
     try:
         record = jobs.read_webhook(runtime.store, manifest["tenant"], manifest["id"])
     except StorageError:

@@ -19,9 +19,9 @@ from services.picture.obj import write_obj
 from services.picture.plan import Picture, plan_picture
 from services.picture.ply import write_ply
 from services.picture.render import write_histograms, write_preview
-from services.picture.report import choose_callouts, write_report
+from services.picture.report import HTML_NAME, PDF_NAME, choose_callouts, write_report
 from services.presets import Preset
-from services.results import DirectionResult
+from services.results import ROLE_DIRECTION, DirectionResult
 from services.surface.load import Surface
 
 LEGEND, CAPTIONS = "legend.png", "legend_captions.png"
@@ -99,6 +99,32 @@ def write_exports(out_dir: str | Path, summary: dict, preset: Preset, reference:
     info["legend"] = LEGEND
     summary["picture"] = info
     return [{"name": p.name, "size": p.stat().st_size, "content_type": content_type(p.name)} for p in written]
+
+
+def export_names(preset: Preset, directions: list[str]) -> list[str]:
+    """The files :func:`write_exports` is expected to write for ``preset`` and the measured ``directions``,
+    sorted: what a job lists as still to come while it draws them. The written list can be shorter (an OBJ
+    over its budget, a PDF without its writer: the summary's warnings say why), never longer."""
+    formats = set(preset.export.formats)
+    if not formats:
+        return []
+    names = {LEGEND}
+    if {"obj", "glb"} & formats:
+        names.add(CAPTIONS)
+    if "obj" in formats:
+        names |= {"scene.obj", "scene.mtl"}
+    if "ply" in formats:
+        roles = ["actual"] + (["reference"] if preset.scenario == "symmetric" else [])
+        names |= {f"{role}.ply" for role in roles if ROLE_DIRECTION[role] in directions}
+    if "glb" in formats:
+        names.add("scene.glb")
+    if "png" in formats:
+        names.add("preview.png")
+    if "histogram" in formats:
+        names |= {"histogram.png", "histogram.svg"}
+    if "report" in formats:
+        names |= {HTML_NAME, PDF_NAME}
+    return sorted(names)
 
 
 def _report(out_dir: Path, summary: dict, preset: Preset, picture: Picture, legend: LegendGeometry,

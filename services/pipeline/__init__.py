@@ -17,7 +17,7 @@ from services.pipeline.comparison import _status as _status
 from services.pipeline.inputs import prepare, tessellation
 from services.pipeline.kernels import _warm_up as _warm_up
 from services.pipeline.kernels import kernels_compiled, warm_up_kernels
-from services.pipeline.run import run_comparison
+from services.pipeline.run import Measured, draw_exports, measure_comparison, run_comparison, write_samples
 from services.pipeline.summary import POSE_SIGMA, deflection
 from services.pipeline.summary import _versions as _versions
 
@@ -26,12 +26,16 @@ __all__ = [
     "Caches",
     "Comparison",
     "Measure",
+    "Measured",
     "Part",
     "deflection",
+    "draw_exports",
     "kernels_compiled",
+    "measure_comparison",
     "measure_here",
     "prepare",
     "run_comparison",
     "tessellation",
     "warm_up_kernels",
+    "write_samples",
 ]

@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from services.limits import Limits
-from services.pipeline.comparison import Caches, Measure, _roles, _status, measure_here
+from services.pipeline.comparison import Caches, Comparison, Measure, _roles, _status, measure_here
 from services.pipeline.inputs import prepare
 from services.pipeline.kernels import _warm_up, kernels_compiled
 from services.pipeline.summary import _bounds, _summarise
@@ -69,6 +70,45 @@ def run_comparison(
     report = progress or no_progress
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    measured = measure_comparison(reference, actual, preset, report, max_bytes=max_bytes, max_elements=max_elements,
+                                  measure=measure, caches=caches, limits=limits)
+    summary, timings = measured.summary, measured.timings
+    artifacts = write_samples(measured, out_dir, on_artifact)
+    artifacts += draw_exports(measured, summary, out_dir, report, on_artifact=on_artifact, labels=labels)
+    timings["total"] = time.perf_counter() - measured.started
+    summary["timings"] = {key: round(value, 6) for key, value in timings.items()}
+    summary["artifacts"] = artifacts + [{"name": "summary.json", "content_type": "application/json"}]
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+    return summary
+
+
+@dataclass
+class Measured:
+    """A comparison measured and summarised, its exports not drawn yet (:func:`measure_comparison`).
+
+    ``summary`` has no ``timings``, ``artifacts`` or ``picture`` yet; ``timings`` (s, by stage) holds the
+    stages so far; ``started`` is the ``time.perf_counter()`` the comparison began at.
+    """
+
+    comparison: Comparison
+    preset: Preset
+    results: dict[str, DirectionResult]
+    summary: dict
+    timings: dict[str, float]
+    started: float
+
+
+def measure_comparison(reference: str | Path, actual: str | Path, preset: Preset, progress: Progress | None = None,
+                       *, max_bytes: int | None = None, max_elements: int | None = None,
+                       measure: Measure = measure_here, caches: Caches | None = None,
+                       limits: Limits | None = None) -> Measured:
+    """The numbers of :func:`run_comparison`: prepare, measure, certify, summarise; nothing written.
+
+    The job service stores these (the summary, the verdict, the per-sample arrays) before it draws the
+    exports (:func:`draw_exports`), so a job's numbers are reported without waiting for its pictures.
+    The parameters are :func:`run_comparison`'s.
+    """
+    report = progress or no_progress
     timings: dict[str, float] = {}
     started = time.perf_counter()
     # A first run compiles before its first stage, so that the time is timings["compile"] alone; later
@@ -112,28 +152,43 @@ def run_comparison(
     summary["units"] = comparison.units
     timings["statistics"] = time.perf_counter() - clock
     report("statistics", 1.0)
+    return Measured(comparison, preset, results, summary, timings, started)
 
+
+def write_samples(measured: Measured, out_dir: Path, on_artifact: Callable[[Path], None] | None = None) -> list[dict]:
+    """``samples_<direction>.npz`` per direction unless ``export.samples`` is off; [{name, size, content_type}]."""
     done = on_artifact or (lambda path: None)
     artifacts = []
-    if preset.export.samples:
-        for result in results.values():
+    if measured.preset.export.samples:
+        for result in measured.results.values():
             artifacts.append(_write_samples(out_dir, result))
             done(out_dir / artifacts[-1]["name"])
-    if preset.export.formats:
-        from services.picture.export import write_exports  # imported when needed: matplotlib is slow to import
+    return artifacts
 
-        clock = time.perf_counter()
-        report("exporting", 0.0)
-        surfaces = comparison.surfaces
-        artifacts += write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], results,
-                                   comparison.vertex_distances, on_artifact=done, labels=labels)
-        timings["exporting"] = time.perf_counter() - clock
-        report("exporting", 1.0)
-    timings["total"] = time.perf_counter() - started
-    summary["timings"] = {key: round(value, 6) for key, value in timings.items()}
-    summary["artifacts"] = artifacts + [{"name": "summary.json", "content_type": "application/json"}]
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
-    return summary
+
+def draw_exports(measured: Measured, summary: dict, out_dir: Path, progress: Progress | None = None, *,
+                 on_artifact: Callable[[Path], None] | None = None, labels: dict[str, str] | None = None
+                 ) -> list[dict]:
+    """The preset's exports of ``measured`` (stage "exporting", timed in ``measured.timings``); [] without any.
+
+    ``summary`` is the one the exports read and record themselves in (``summary["picture"]``, their
+    warnings): ``measured.summary`` in a comparison, a copy in the job service, whose stored summary
+    does not change once reported.
+    """
+    preset = measured.preset
+    if not preset.export.formats:
+        return []
+    from services.picture.export import write_exports  # imported when needed: matplotlib is slow to import
+
+    report = progress or no_progress
+    clock = time.perf_counter()
+    report("exporting", 0.0)
+    surfaces = measured.comparison.surfaces
+    artifacts = write_exports(out_dir, summary, preset, surfaces["reference"], surfaces["actual"], measured.results,
+                              measured.comparison.vertex_distances, on_artifact=on_artifact, labels=labels)
+    measured.timings["exporting"] = time.perf_counter() - clock
+    report("exporting", 1.0)
+    return artifacts
 
 
 def _write_samples(out_dir: Path, r: DirectionResult) -> dict:

@@ -34,6 +34,12 @@ export function renderJob(view, jobId) {
       timer = setTimeout(poll, 500);
       return;
     }
+    if (job.state === "succeeded" && job.exports === "writing") {
+      // the numbers are final; the 3D view, preview and downloads wait for the exports to be stored
+      state.textContent = "succeeded · writing the exports";
+      timer = setTimeout(poll, 500);
+      return;
+    }
     if (job.state === "succeeded") showResult(body, job);
     else body.append(errorBox(new Error(job.error ? `${job.error.type}: ${job.error.detail || ""}` : job.state)));
   };
@@ -60,7 +66,9 @@ function showResult(body, job) {
   body.append(...[
     verdictSection(summary.verdict, units),
     h("section.result", { "aria-label": "3D view" }, names.has("scene.glb") ? viewer(job, summary, names, units)
-      : h("p.note", { text: "This job exported no scene.glb (export.formats)." })),
+      : h("p.note", { text: job.exports === "failed" && job.exports_error
+        ? `The exports failed (${job.exports_error.type}): ${job.exports_error.detail || ""}`
+        : "This job exported no scene.glb (export.formats)." })),
     statisticsSection(summary),
     alignmentSection(summary.alignment),
     regionsSection(summary.regions),
