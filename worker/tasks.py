@@ -206,7 +206,8 @@ def _start(runtime: Runtime, job: dict) -> tuple[str | None, int | str, dict | N
         live.release_lease(job_id, owner)
         return None, "failed: worker lost too often", None
     if manifest is not None:  # succeeded: the job stays so for listing and trends while its exports are redone
-        live.update(job_id, exports="writing", worker=owner, note=f"writing its exports again (start {starts})")
+        live.update(job_id, exports="writing", worker=owner, attempts=starts,
+                    note=f"writing its exports again (start {starts})")
         live.mark_running(job_id, True)
         return owner, starts, manifest
     started_at = jobs.now()

@@ -62,7 +62,9 @@ def job_run(meshes_dir, tmp_path_factory) -> dict:
     out.mkdir()
     for artifact in manifest["artifacts"]:
         store.get_file(jobs.artifact_key("tenant-a", job["id"], artifact["name"]), out / artifact["name"])
-    return {"manifest": manifest, "out": out, "summary": manifest["summary"]}
+    assert manifest["exports"] == "stored" and manifest["exports_pending"] == []
+    # a job's summary is stored before its exports are drawn: what they drew is the manifest's "picture"
+    return {"manifest": manifest, "out": out, "summary": dict(manifest["summary"], picture=manifest["picture"])}
 
 
 def test_the_job_stores_both_reports_as_artifacts(job_run):

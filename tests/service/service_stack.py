@@ -261,14 +261,18 @@ def tenant_client(base_url: str, key: str = "key-a") -> httpx.Client:
     return httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {key}"}, timeout=30)
 
 
-def wait_job(client: httpx.Client, job_id: str, timeout: float = 90, until=TERMINAL, interval=0.05) -> list[dict]:
-    """Poll a job until its state is in ``until``; return every snapshot seen (the last one last)."""
+def wait_job(client: httpx.Client, job_id: str, timeout: float = 90, until=TERMINAL, interval=0.05,
+             exports: bool = True) -> list[dict]:
+    """Poll a job until its state is in ``until`` and, with ``exports``, a succeeded job's exports are no
+    longer being written (``exports`` "stored", "failed" or "none": every artifact it will have is
+    listed); return every snapshot seen (the last one last)."""
     snapshots, deadline = [], time.monotonic() + timeout
     while time.monotonic() < deadline:
         response = client.get(f"/v1/jobs/{job_id}")
         if response.status_code == 200:
             snapshots.append(response.json())
-            if snapshots[-1]["state"] in until:
+            last = snapshots[-1]
+            if last["state"] in until and not (exports and last.get("exports") == "writing"):
                 return snapshots
         time.sleep(interval)
     last = snapshots[-1] if snapshots else None

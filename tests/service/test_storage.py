@@ -157,35 +157,62 @@ def _artifacts(store, job) -> list[str]:
     return store.objects(jobs.artifact_key(job["tenant"], job["id"], "x")[:-1])
 
 
-def test_a_job_uploads_its_sample_arrays_while_it_draws_the_exports(store, meshes_dir):
+def test_a_job_stores_its_numbers_before_it_draws_the_exports_and_lists_every_artifact_at_the_end(store, meshes_dir):
     job = _job(store, meshes_dir, {"export": {"formats": ["png", "histogram"]}})
-    seen_while_exporting = []
+    seen_while_exporting, numbers = [], []
 
     def progress(stage, fraction):
-        if stage == "exporting" and fraction == 1.0:  # the comparison has not returned yet
-            deadline = time.monotonic() + 30
-            while "samples_actual_to_reference.npz" not in _artifacts(store, job) and time.monotonic() < deadline:
-                time.sleep(0.01)
+        if stage == "exporting" and fraction == 0.0:
             seen_while_exporting.extend(_artifacts(store, job))
 
-    manifest = jobs.run_job(job, store, progress)
-    assert "samples_actual_to_reference.npz" in seen_while_exporting
-    assert "summary.json" not in seen_while_exporting  # written after the exports
+    manifest = jobs.run_job(job, store, progress, on_numbers=numbers.append)
+    assert seen_while_exporting == ["samples_actual_to_reference.npz", "summary.json"]
+    [first] = numbers
+    assert first["state"] == "succeeded" and first["exports"] == "writing"
+    assert first["exports_pending"] == ["histogram.png", "histogram.svg", "legend.png", "preview.png"]
+    assert [a["name"] for a in first["artifacts"]] == seen_while_exporting
+    assert manifest["exports"] == "stored" and manifest["exports_pending"] == []
+    assert manifest["summary"] == first["summary"] and manifest["finished_at"] == first["finished_at"]
+    assert manifest["picture"]["legend"] == "legend.png"
     names = [a["name"] for a in manifest["artifacts"]]
     assert names == sorted(names) == _artifacts(store, job)
-    assert {"preview.png", "histogram.svg", "summary.json", "samples_actual_to_reference.npz"} <= set(names)
+    assert set(first["exports_pending"]) <= set(names)
     assert all(a["size"] == store.size(jobs.artifact_key("tenant-a", job["id"], a["name"]))
                for a in manifest["artifacts"])
+    assert manifest["timings"]["exporting"] > 0 and "exporting" not in manifest["summary"]["timings"]
+
+
+def test_a_job_without_exports_is_reported_with_exports_none(store, meshes_dir):
+    job = _job(store, meshes_dir, {"export": {"formats": []}})
+    numbers = []
+    manifest = jobs.run_job(job, store, on_numbers=numbers.append)
+    assert numbers == [manifest] and manifest["exports"] == "none" and manifest["exports_pending"] == []
 
 
 def test_a_job_that_fails_after_some_uploads_leaves_no_artifacts(store, meshes_dir):
     job = _job(store, meshes_dir, {"export": {"formats": ["png"]}})
 
     def progress(stage, fraction):
-        if stage == "exporting" and fraction == 1.0:
-            raise RuntimeError("cancelled while exporting")
+        if stage == "uploading":  # the per-sample arrays were uploaded while the summary was made
+            raise RuntimeError("cancelled while uploading")
 
     with pytest.raises(RuntimeError):
         jobs.run_job(job, store, progress)
     assert _artifacts(store, job) == []
     assert jobs.read_manifest(store, "tenant-a", job["id"]) is None
+
+
+def test_exports_that_fail_leave_the_numbers_stored_and_none_of_the_exports(store, meshes_dir):
+    job = _job(store, meshes_dir, {"export": {"formats": ["png", "histogram"]}})
+
+    def progress(stage, fraction):
+        if stage == "exporting" and fraction == 1.0:  # every export is written, some uploaded
+            raise RuntimeError("stopped while exporting")
+
+    numbers = []
+    with pytest.raises(RuntimeError):
+        jobs.run_job(job, store, progress, on_numbers=numbers.append)
+    assert numbers and _artifacts(store, job) == ["samples_actual_to_reference.npz", "summary.json"]
+    failed = jobs.exports_failed(numbers[0], "internal-error", "stopped")
+    assert failed["state"] == "succeeded" and failed["exports"] == "failed" and failed["artifacts"] == numbers[0][
+        "artifacts"]
