@@ -188,7 +188,7 @@ def test_the_qa_flow_in_a_browser_from_two_files_to_the_coloured_part_and_a_down
         assert shown_value == pytest.approx(distance[index], rel=1e-3, abs=1e-9)
 
         # a histogram bin hides and shows its glyph group
-        groups = [g for g in job["summary"]["picture"]["obj"]["groups"] if g.startswith("glyphs_actual_to_reference_bin")]
+        groups = [g for g in job["picture"]["obj"]["groups"] if g.startswith("glyphs_actual_to_reference_bin")]
         bin_ = int(groups[len(groups) // 2].rsplit("bin", 1)[1])
         bar = page.locator(f".bar[data-bin='{bin_}']")
         material = ("() => { const m = document.querySelector('model-viewer').model.materials.find("
