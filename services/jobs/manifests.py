@@ -64,7 +64,7 @@ def build_manifest(job: dict, state: str, *, started_at: str | None = None, pres
 
 def exports_writing(manifest: dict | None) -> bool:
     """Whether ``manifest`` is a succeeded job's whose exports are still being written."""
-    return bool(manifest) and manifest.get("state") == "succeeded" and manifest.get("exports") == EXPORTS_WRITING
+    return manifest is not None and manifest.get("state") == "succeeded" and manifest.get("exports") == EXPORTS_WRITING
 
 
 def exports_stored(manifest: dict, exported: list[dict], picture: dict | None, warnings: list[str],

@@ -1,8 +1,9 @@
-"""Running a job: fetch both inputs, run the pipeline, upload every file it wrote, build the manifest.
+"""Running a job: fetch both inputs, measure, store the numbers, then draw and store the exports.
 
 Uploads use deterministic names under the job's prefix (a rerun overwrites, never duplicates), and
-``manifest.json`` is written last (:mod:`services.jobs.endings`): its presence marks the job complete.
-No queue or HTTP code here.
+``manifest.json`` is written after the files it lists (:mod:`services.jobs.endings`): once the numbers
+are stored (the job has ended, ``succeeded``, its ``exports`` "writing") and again when the exports are
+(docs/service.md, *A job's exports*). No queue or HTTP code here.
 """
 
 from __future__ import annotations
