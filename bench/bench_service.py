@@ -218,9 +218,13 @@ def submit(client: httpx.Client, reference: str, actual: str, overrides: dict) -
     return response.json()["id"], sent, latency
 
 
-def wait_done(client: httpx.Client, job_id: str, timeout: float = 300, interval: float = POLL) -> tuple[dict, float]:
-    """Poll until the job ends: (its status document, time.time() of the first poll that saw it end)."""
+def wait_done(client: httpx.Client, job_id: str, timeout: float = 300, interval: float = POLL
+              ) -> tuple[dict, float, dict, float]:
+    """Poll until the job ends and then until its exports are no longer being written: (its status at the
+    first poll that saw it succeeded, time.time() of that poll, its status once its exports are stored,
+    time.time() of that poll; the same twice when it had no exports to write)."""
     deadline = time.monotonic() + timeout
+    first: tuple[dict, float] | None = None
     while time.monotonic() < deadline:
         response = client.get(f"/v1/jobs/{job_id}")
         if response.status_code == 200 and response.json()["state"] in ss.TERMINAL:
@@ -228,9 +232,19 @@ def wait_done(client: httpx.Client, job_id: str, timeout: float = 300, interval:
             status = response.json()
             if status["state"] != "succeeded":
                 raise RuntimeError(f"job {job_id} {status['state']}: {status.get('error')}")
-            return status, seen
+            first = first or (status, seen)
+            if status.get("exports") == "failed":
+                raise RuntimeError(f"job {job_id}: its exports failed: {status.get('exports_error')}")
+            if status.get("exports") != "writing":
+                return first[0], first[1], status, seen
         time.sleep(interval)
     raise TimeoutError(f"job {job_id} not finished within {timeout} s")
+
+
+def exports_span(status: dict) -> dict:
+    """What a job's exports took (s, from its stored manifest's timings): exporting, uploading, whole."""
+    t = status["timings"]
+    return {k: t.get(k, 0.0) for k in ("exporting", "exports_uploading", "exports_total")}
 
 
 # ---------------------------------------------------------------- 1. the QA line
@@ -257,9 +271,10 @@ def qa_line(stack: Stack, repeats: int, base: tuple, work: Path) -> dict:
         # nominal; a QA line's worker is long-lived, so that job is shown apart and not in the medians.
         scan, actual = fresh_scan()
         job_id, sent, _ = submit(client, nominal, actual, QA_VARIANTS["exports (preset default)"][0])
-        status, seen = wait_done(client, job_id)
-        cold = {"e2e": seen - sent, "total": status["timings"]["total"]}
-        say(f"    first job of a fresh pool child: {cold['e2e']:.2f} s end to end")
+        status, seen, _, stored = wait_done(client, job_id)
+        cold = {"e2e": seen - sent, "stored": stored - sent, "total": status["timings"]["total"], "load": loadavg()}
+        say(f"    first job of a fresh pool child: {cold['e2e']:.2f} s to succeeded, {cold['stored']:.2f} s to its "
+            f"exports stored (load {cold['load']})")
         exports = presets.resolve("asymmetric", QA_VARIANTS["exports (preset default)"][0])
         run_comparison(MESHES / "ogre.obj", scan, exports, work / "first")  # the same for the in-process twin
         scan.unlink()
@@ -269,15 +284,16 @@ def qa_line(stack: Stack, repeats: int, base: tuple, work: Path) -> dict:
                 local = new_nominal(work, next(nominals)) if new else MESHES / "ogre.obj"
                 reference = stack.put(local, local.name) if new else nominal
                 job_id, sent, post = submit(client, reference, actual, overrides)
-                status, seen = wait_done(client, job_id)
+                status, seen, final, stored = wait_done(client, job_id)
                 t = status["timings"]
                 runs[name]["service"].append({
-                    "e2e": seen - sent, "post": post, "timings": t,
+                    "e2e": seen - sent, "stored": stored - sent, "exports": exports_span(final),
+                    "load": loadavg(), "post": post, "timings": t,
                     "distances": status["summary"]["timings"]["distances"],
                     "queued": iso(status["started_at"]) - iso(status["created_at"]),
                     "server": iso(status["finished_at"]) - iso(status["created_at"]),
-                    "artifact_bytes": sum(a.get("size") or 0 for a in status["artifacts"]),
-                    "artifacts": len(status["artifacts"])})
+                    "artifact_bytes": sum(a.get("size") or 0 for a in final["artifacts"]),
+                    "artifacts": len(final["artifacts"])})
                 preset = presets.resolve("asymmetric", overrides)
                 if new:  # the in-process twin gets a nominal of its own that nothing has seen either
                     local = new_nominal(work, next(nominals))
@@ -289,9 +305,47 @@ def qa_line(stack: Stack, repeats: int, base: tuple, work: Path) -> dict:
                 scan.unlink()
                 runs[name]["inprocess"].append({"wall": wall, "timings": summary["timings"]})
                 s = runs[name]["service"][-1]
-                say(f"    round {r + 1} {name}: e2e {s['e2e']:.2f} s (goal {1.5 * s['distances'] + 1:.2f}), loading "
-                    f"{t['loading']:.3f} s, job distances {s['distances']:.3f} s, in-process {wall:.2f} s")
-    return {"cold": cold, "runs": runs}
+                say(f"    round {r + 1} {name}: e2e {s['e2e']:.2f} s (goal {1.5 * s['distances'] + 1:.2f}), exports "
+                    f"stored at {s['stored']:.2f} s, loading {t['loading']:.3f} s, job distances "
+                    f"{s['distances']:.3f} s, in-process {wall:.2f} s (load {s['load']})")
+        back = back_to_back(client, nominal, fresh_scan, repeats)
+    return {"cold": cold, "runs": runs, "back_to_back": back}
+
+
+def back_to_back(client: httpx.Client, nominal: str, fresh_scan, repeats: int) -> list[dict]:
+    """A line that sends the next part as soon as the last one is succeeded (not waiting for its exports):
+    on one pool child the next job waits for the exports still being written. Per pair: the second job's
+    POST to succeeded and to its exports stored."""
+    overrides = QA_VARIANTS["exports (preset default)"][0]
+    pairs = []
+    for r in range(repeats):
+        scans = [fresh_scan() for _ in range(2)]
+        first, _, _ = submit(client, nominal, scans[0][1], overrides)
+        _, seen_first, _, _ = wait_done_first(client, first)
+        second, sent, _ = submit(client, nominal, scans[1][1], overrides)
+        status, seen, _, stored = wait_done(client, second)
+        wait_done(client, first)
+        pairs.append({"e2e": seen - sent, "stored": stored - sent, "distances": status["summary"]["timings"]["distances"],
+                      "queued": iso(status["started_at"]) - iso(status["created_at"]), "load": loadavg()})
+        for path, _ in scans:
+            path.unlink()
+        p = pairs[-1]
+        say(f"    back to back {r + 1}: the next part succeeded {p['e2e']:.2f} s after its POST (queued "
+            f"{p['queued']:.2f} s behind the last part's exports), its exports stored at {p['stored']:.2f} s")
+    return pairs
+
+
+def wait_done_first(client: httpx.Client, job_id: str) -> tuple[dict, float, None, None]:
+    """Poll until the job is succeeded, not waiting for its exports."""
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        status = client.get(f"/v1/jobs/{job_id}").json()
+        if status["state"] in ss.TERMINAL:
+            if status["state"] != "succeeded":
+                raise RuntimeError(f"job {job_id} {status['state']}: {status.get('error')}")
+            return status, time.time(), None, None
+        time.sleep(POLL)
+    raise TimeoutError(f"job {job_id} not succeeded within 300 s")
 
 
 def qa_tables(qa: dict) -> str:
@@ -302,10 +356,13 @@ def qa_tables(qa: dict) -> str:
         d_job = med([s["distances"] for s in svc])
         d_inp = med([i["timings"]["distances"] for i in inp])
         met = [s["e2e"] <= 1.5 * s["distances"] + 1 for s in svc]
-        rows.append([name, f"{e2e:.2f}", f"{d_job:.3f}", f"{d_inp:.3f}", f"{1.5 * d_job + 1:.2f}",
+        stored = med([s["stored"] for s in svc])
+        load = med([float(s["load"].split()[0]) for s in svc])
+        rows.append([name, f"{e2e:.2f}", f"{stored:.2f}" if stored > e2e + 1e-9 else "= succeeded",
+                     f"{d_job:.3f}", f"{d_inp:.3f}", f"{1.5 * d_job + 1:.2f}",
                      f"{e2e / d_job:.1f}x", f"{med([i['wall'] for i in inp]):.2f}",
                      f"{e2e / med([i['wall'] for i in inp]):.2f}x",
-                     ("**yes**" if all(met) else "**no**") + f" ({sum(met)}/{len(met)})"])
+                     ("**yes**" if all(met) else "**no**") + f" ({sum(met)}/{len(met)})", f"{load:.1f}"])
         named = {k: med([s["timings"].get(k, 0.0) for s in svc]) for k in STAGES}
         total = med([s["timings"]["total"] for s in svc])
         other = med([s["timings"]["total"] - sum(s["timings"].get(k, 0.0) for k in STAGES) for s in svc])
@@ -324,14 +381,33 @@ def qa_tables(qa: dict) -> str:
                            f"{100 * queued / e2e:.0f}%"])
         stage_rows.append([name, "**end to end** (run_job total)", f"**{e2e:.3f}** ({total:.3f})",
                            f"{med([i['wall'] for i in inp]):.3f}", "100%"])
+        if stored > e2e + 1e-9:
+            for k, label in (("exporting", "after succeeded: exporting"),
+                             ("exports_uploading", "after succeeded: uploading the rest"),
+                             ("exports_total", "after succeeded: exports, whole")):
+                stage_rows.append([name, label, f"{med([s['exports'][k] for s in svc]):.3f}",
+                                   f"{med([i['timings'].get('exporting', 0.0) for i in inp]):.3f}"
+                                   if k == "exporting" else "-", ""])
+            stage_rows.append([name, "**POST to exports stored**", f"**{stored:.3f}**", "-", ""])
         uploaded = f"{svc[-1]['artifacts']} files, {svc[-1]['artifact_bytes'] / 1e6:.0f} MB"
         stage_rows.append([name, "artifacts uploaded", uploaded, "-", ""])
     posts = [s["post"] for data in qa["runs"].values() for s in data["service"]]
-    head = ["variant", "end to end s", "job distances s", "in-process distances s", "goal 1.5d+1 s",
-            "e2e / distances", "in-process run_comparison s", "e2e / in-process", "goal met"]
-    return (table(head, rows) + "\n\nBreakdown (medians, s; the job's `timings`, in-process `summary.timings` beside):\n\n"
+    head = ["variant", "POST to succeeded s", "POST to exports stored s", "job distances s",
+            "in-process distances s", "goal 1.5d+1 s", "e2e / distances", "in-process run_comparison s",
+            "e2e / in-process", "goal met", "load 1 min"]
+    back = qa.get("back_to_back") or []
+    pairs = ""
+    if back:
+        met = [p["e2e"] <= 1.5 * p["distances"] + 1 for p in back]
+        pairs = (f"\n\nBack to back (the next part sent as soon as the last one is succeeded; one pool child): the next "
+                 f"part's POST to succeeded {med([p['e2e'] for p in back]):.2f} s (of it queued behind the last "
+                 f"part's exports {med([p['queued'] for p in back]):.2f} s), to its exports stored "
+                 f"{med([p['stored'] for p in back]):.2f} s; goal met {sum(met)}/{len(met)}; load "
+                 f"{', '.join(p['load'].split()[0] for p in back)}.")
+    return (table(head, rows) + pairs + "\n\nBreakdown (medians, s; the job's `timings`, in-process `summary.timings` beside):\n\n"
             + table(["variant", "stage", "job s", "in-process s", "share of e2e"], stage_rows, "llrrr")
-            + f"\n\nFirst job of a fresh pool child (exports, not in the medians): {qa['cold']['e2e']:.2f} s end to end. "
+            + f"\n\nFirst job of a fresh pool child (exports, not in the medians): {qa['cold']['e2e']:.2f} s to "
+            f"succeeded, {qa['cold']['stored']:.2f} s to its exports stored (load {qa['cold']['load']}). "
             f"A lone POST /v1/jobs (idle worker): median {1000 * med(posts):.0f} ms.")
 
 
@@ -479,6 +555,7 @@ def main(argv=None) -> int:
     parser.add_argument("--status-jobs", type=int, default=16, help="small jobs per status-latency round")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
     parser.add_argument("--keep", action="store_true", help="keep the temporary folder (logs, data)")
+    parser.add_argument("--qa-only", action="store_true", help="the QA line only (no throughput, no status latency)")
     args = parser.parse_args(argv)
 
     stop_servers_on_sigterm()
@@ -498,8 +575,9 @@ def main(argv=None) -> int:
             small_ref = stack.put(MESHES / "fandisk.obj", "fandisk.obj")
             small_act = stack.put(MESHES / "fandisk-20pct.obj", "fandisk-20pct.obj")
             results["qa"] = qa_line(stack, args.repeats, base, work)
-            results["throughput"] = throughput(stack, args.rounds, args.jobs, small_ref, small_act)
-            results["status"] = status_latency(stack, args.rounds, args.status_jobs, small_ref, small_act)
+            if not args.qa_only:
+                results["throughput"] = throughput(stack, args.rounds, args.jobs, small_ref, small_act)
+                results["status"] = status_latency(stack, args.rounds, args.status_jobs, small_ref, small_act)
             say("stopping the stack")
     except BaseException:
         if stack is not None:
@@ -517,13 +595,14 @@ def main(argv=None) -> int:
     print(f"\n### 1. QA line: ogre.obj ({scan_info['nominal_faces']:,} faces) vs a {scan_info['scan_faces']:,}-face scan, "
           f"{QA_COUNT:,} samples, asymmetric, 1 worker x 1 child; medians of {args.repeats}\n")
     print(qa_tables(results["qa"]))
-    print(f"\n### 2. {args.jobs} concurrent submissions (fandisk vs fandisk-20pct, 20,000 samples, no exports), "
-          f"1 worker x 2 children; {args.rounds} rounds\n")
-    print(throughput_table(results["throughput"], args.jobs))
-    st = results["status"]
-    print(f"\n### 3. Status latency: {st['threads']} threads x {st['hz']:.0f} Hz while {args.status_jobs} small jobs "
-          f"run on 2 children; {args.rounds} rounds pooled\n")
-    print(status_table(st))
+    if not args.qa_only:
+        print(f"\n### 2. {args.jobs} concurrent submissions (fandisk vs fandisk-20pct, 20,000 samples, no exports), "
+              f"1 worker x 2 children; {args.rounds} rounds\n")
+        print(throughput_table(results["throughput"], args.jobs))
+        st = results["status"]
+        print(f"\n### 3. Status latency: {st['threads']} threads x {st['hz']:.0f} Hz while {args.status_jobs} small jobs "
+              f"run on 2 children; {args.rounds} rounds pooled\n")
+        print(status_table(st))
     print(f"\nload average (1/5/15 min) before {load_before}, after {load_after}; whole run {elapsed:.0f} s")
     if args.json:
         raw = json.loads(json.dumps(results, default=str))

@@ -21,6 +21,8 @@ HELP = {
     "abstand_jobs_submitted_total": ("counter", "Jobs accepted by the API."),
     "abstand_jobs_finished_total": ("counter", "Jobs that reached a terminal state, by state."),
     "abstand_job_failures_total": ("counter", "Failed jobs by error type."),
+    "abstand_exports_finished_total": ("counter", "Succeeded jobs' exports written after the job's end, by outcome "
+                                                  "(stored, failed) and failure type."),
     "abstand_webhook_deliveries_total": ("counter", "Webhook attempts by outcome (delivered, retried, failed)."),
     "abstand_parts_measured_total": ("counter", "Parts of shared (split) jobs measured, by the job's worker or a "
                                                 "helper."),
@@ -61,6 +63,19 @@ def job_ended(live, manifest: dict) -> None:
     if manifest["state"] == "succeeded":
         for stage, seconds in (manifest.get("timings") or {}).items():
             for key, amount in observations(STAGE_HISTOGRAM, float(seconds), stage=stage).items():
+                increments[key] = increments.get(key, 0.0) + amount
+    record(live, increments)
+
+
+def exports_ended(live, manifest: dict) -> None:
+    """Count a succeeded job's exports that ended (stored or failed), and the durations of their stages."""
+    error = manifest.get("exports_error") or {}
+    increments = {field("abstand_exports_finished_total", outcome=manifest["exports"],
+                        type=error.get("type", "")): 1.0}
+    if manifest["exports"] == "stored":
+        timings = manifest.get("timings") or {}
+        for stage in ("exporting", "exports_uploading", "exports_total"):
+            for key, amount in observations(STAGE_HISTOGRAM, float(timings.get(stage, 0.0)), stage=stage).items():
                 increments[key] = increments.get(key, 0.0) + amount
     record(live, increments)
 

@@ -74,6 +74,7 @@ def exports_ended(runtime: Runtime, manifest: dict, queue: str | None = None) ->
     """A succeeded job's exports stored or failed (its manifest rewritten): its index row again (the
     artifacts' bytes), and the job's webhook (``job.succeeded``, carrying ``exports``) if its callback
     gets it."""
+    metrics.exports_ended(runtime.live, manifest)
     index_writes.ended(runtime, manifest)
     if subscribed(manifest.get("spec") or {}, f"job.{manifest['state']}"):
         runtime.producer.send_webhook([manifest["tenant"], manifest["id"], 1, queue or runtime.settings.queue])
