@@ -14,7 +14,9 @@ server it started is stopped at the end, also on Ctrl-C, SIGTERM or an error.
    worker's cache of loaded surfaces (and the engine's tree cache) hold it: the line's steady state. The
    cold case is the first job of a new nominal (``ogre.obj`` with one vertex moved by 1e-7: new bytes,
    new geometry). End to end is the client's clock from sending ``POST /v1/jobs`` to the first
-   ``GET /v1/jobs/{id}`` (polled every 50 ms) that says ``succeeded``. Compared against the bare distance
+   ``GET /v1/jobs/{id}`` (polled every 50 ms) that says ``succeeded`` (the numbers stored), and to the
+   first that says ``exports: "stored"`` (the exports are written after). Also back to back: the next
+   part sent as soon as the last one is succeeded, while its exports are written. Compared against the bare distance
    time of the same comparison: the job's own ``summary.timings.distances``, and that of
    ``services.pipeline.run_comparison`` run in this process on the same local files. Goal: end to end
    <= 1.5 x distances + 1 s.
@@ -28,6 +30,7 @@ server it started is stopped at the end, also on Ctrl-C, SIGTERM or an error.
     . .venv/bin/activate
     python bench/bench_service.py                 # about 3 to 4 minutes on 2 cores
     python bench/bench_service.py --repeats 5 --json results.json
+    python bench/bench_service.py --repeats 3 --qa-only     # the QA line alone
 
 Settings are production defaults (heartbeat 5 s, progress every 0.5 s, watchdog 10 s) except the
 time limits (300 / 330 s); the store is SeaweedFS over S3 (SigV4), as in the tests but without their
