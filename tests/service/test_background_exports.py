@@ -114,6 +114,37 @@ def test_a_pool_child_killed_during_the_exports_has_them_redone_and_the_summary_
     assert_every_artifact_stored(queue_client, final)
 
 
+def test_a_worker_killed_whole_during_the_exports_is_noticed_and_another_writes_them(
+        queue_client, workers, live, stored_meshes):
+    first = workers("w-exports-crash")
+    job_id = submit_exports(queue_client, stored_meshes)
+    writing_exports(live, job_id)
+    summary_then = download(queue_client, job_id, "summary.json")
+    first.kill_group()  # the worker and its child at once: nobody redelivers, the watchdog must notice
+    second = workers("w-exports-rescue")
+    final = wait_job(queue_client, job_id, timeout=90)[-1]
+    assert final["state"] == "succeeded" and final["exports"] == "stored", final
+    assert int(live.get(f"abstand:starts:{job_id}")) == 2
+    record = live.hgetall(f"abstand:job:{job_id}")
+    assert int(open(f"/proc/{pid_of(record)}/stat").read().rsplit(")", 1)[1].split()[1]) == second.proc.pid
+    assert download(queue_client, job_id, "summary.json") == summary_then
+    assert_every_artifact_stored(queue_client, final)
+
+
+def test_the_hard_time_limit_reached_during_the_exports_fails_them_and_the_job_stays_succeeded(
+        queue_client, workers, live, stored_meshes):
+    workers("w-exports-frozen", ABSTAND_SOFT_TIME_LIMIT="20", ABSTAND_HARD_TIME_LIMIT="24",
+            ABSTAND_HEARTBEAT_TIMEOUT="45")
+    job_id = submit_exports(queue_client, stored_meshes)
+    child = pid_of(writing_exports(live, job_id))
+    os.kill(child, signal.SIGSTOP)  # hung in a library during the exports: only the hard limit ends it
+    final = wait_job(queue_client, job_id, timeout=60)[-1]
+    assert final["state"] == "succeeded" and final["error"] is None, final
+    assert final["exports"] == "failed" and final["exports_error"]["type"] == "time-limit", final
+    assert "hard time limit of 24 s" in final["exports_error"]["detail"]
+    assert final["summary"]["directions"]
+
+
 def test_exports_whose_worker_dies_three_times_fail_with_that_reason_and_the_job_stays_succeeded(
         queue_client, workers, live, stored_meshes):
     workers("w-exports-doomed")
