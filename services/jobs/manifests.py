@@ -67,11 +67,36 @@ def exports_writing(manifest: dict | None) -> bool:
     return manifest is not None and manifest.get("state") == "succeeded" and manifest.get("exports") == EXPORTS_WRITING
 
 
+def summary_with_exports(summary: dict, drawn: dict, exported: list[dict]) -> dict:
+    """The stored summary once its exports are drawn: the same numbers, plus what a comparison's summary
+    says of its exports (``picture``, the exports' warnings, their artifacts), so ``summary.json`` reads as
+    the CLI's once the exports are stored.
+
+    Parameters
+    ----------
+    summary : dict
+        The summary as reported at ``succeeded``; not changed.
+    drawn : dict
+        The copy of it the exports recorded themselves in (``picture``, ``warnings``).
+    exported : list of dict
+        The exports' artifacts (``name``, ``content_type``) as the pipeline lists them.
+    """
+    listed = [a for a in summary.get("artifacts", []) if a["name"] != "summary.json"]
+    own = [a for a in summary.get("artifacts", []) if a["name"] == "summary.json"]
+    completed = dict(summary, artifacts=listed + exported + own)
+    if "warnings" in drawn:
+        completed["warnings"] = list(drawn["warnings"])
+    if drawn.get("picture") is not None:
+        completed["picture"] = drawn["picture"]
+    return completed
+
+
 def exports_stored(manifest: dict, exported: list[dict], picture: dict | None, warnings: list[str],
                    timings: dict[str, float]) -> dict:
     """The manifest once every export is stored: ``exported`` joins ``artifacts``, the picture's record
     (``summary["picture"]`` of a comparison) is ``picture``, the exports' own warnings ``exports_warnings``,
-    and ``timings`` gains the exports' stages. The summary, the verdict and ``finished_at`` stay as reported."""
+    and ``timings`` gains the exports' stages. The numbers, the verdict and ``finished_at`` stay as reported
+    (the caller passes the summary completed by :func:`summary_with_exports`)."""
     names = {item["name"] for item in exported}
     artifacts = sorted([a for a in manifest["artifacts"] if a["name"] not in names] + exported,
                        key=lambda item: item["name"])

@@ -20,7 +20,7 @@ from pathlib import Path, PurePosixPath
 
 from services.errors import AbstandInputError, PresetError
 from services.jobs.inputs import input_name
-from services.jobs.manifests import build_manifest, exports_stored
+from services.jobs.manifests import build_manifest, exports_stored, summary_with_exports
 from services.jobs.settings import Settings
 from services.jobs.spec import JobSpec, artifact_key, input_key, job_preset, now
 from services.jobs.storage import Storage, StorageError
@@ -133,14 +133,18 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         drawn = copy.deepcopy(numbers["summary"])  # the exports record themselves in it; the stored one stays
         clock = time.perf_counter()
         with Uploads(store, out_dir, key, retry) as uploads:
-            draw_exports(measured, drawn, out_dir, report, on_artifact=uploads.add, labels=job["spec"].get("labels"))
+            drawn_artifacts = draw_exports(measured, drawn, out_dir, report, on_artifact=uploads.add,
+                                           labels=job["spec"].get("labels"))
+            summary = summary_with_exports(numbers["summary"], drawn, drawn_artifacts)
+            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+            uploads.add(out_dir / "summary.json")
             clock_upload = time.perf_counter()
             exported = uploads.finish(lambda fraction: report("uploading", fraction))
     done = time.perf_counter()
     spent = {"exporting": measured.timings["exporting"], "exports_uploading": done - clock_upload,
              "exports_total": done - clock}
     warnings = [w for w in drawn.get("warnings", []) if w not in numbers["summary"].get("warnings", [])]
-    return exports_stored(numbers, exported, drawn.get("picture"), warnings, spent)
+    return exports_stored(dict(numbers, summary=summary), exported, drawn.get("picture"), warnings, spent)
 
 
 def _store_numbers(job: dict, store: Storage, measured, inputs: Inputs, out_dir: Path, retry: Retrying,

@@ -65,6 +65,16 @@ def assert_every_artifact_stored(client, final) -> None:
         assert len(download(client, final["id"], artifact["name"])) == artifact["size"]
 
 
+def same_numbers(final: dict, first: dict) -> bool:
+    """The summary once its exports are stored holds the numbers reported at succeeded, bit for bit, and
+    gains what a comparison's summary says of its exports (``picture``, their artifacts)."""
+    assert "picture" not in first and final["picture"]["legend"] == "legend.png"
+    assert {a["name"] for a in final["artifacts"]} == EXPORT_NAMES | set(NUMBERS)
+    drop = ("picture", "artifacts", "warnings")
+    return json.dumps({k: v for k, v in final.items() if k not in drop}, sort_keys=True) == \
+        json.dumps({k: v for k, v in first.items() if k not in drop}, sort_keys=True)
+
+
 def test_a_job_is_succeeded_with_its_exports_writing_then_stored_and_a_pending_artifact_answers_retry_later(
         queue_client, workers, live, stored_meshes):
     workers("w-exports")
@@ -88,8 +98,8 @@ def test_a_job_is_succeeded_with_its_exports_writing_then_stored_and_a_pending_a
     final = wait_job(queue_client, job_id)[-1]
     assert final["state"] == "succeeded" and final["exports"] == "stored", final
     assert final["exports_pending"] == [] and final["exports_error"] is None
-    assert final["summary"] == first["summary"] and final["finished_at"] == first["finished_at"]
-    assert download(queue_client, job_id, "summary.json") == summary_then
+    assert same_numbers(final["summary"], first["summary"]) and final["finished_at"] == first["finished_at"]
+    assert same_numbers(json.loads(download(queue_client, job_id, "summary.json")), json.loads(summary_then))
     assert final["picture"]["legend"] == "legend.png" and final["picture"]["obj"]["groups"]
     assert final["timings"]["exporting"] > 0
     assert_every_artifact_stored(queue_client, final)
@@ -108,9 +118,8 @@ def test_a_pool_child_killed_during_the_exports_has_them_redone_and_the_summary_
     final = wait_job(queue_client, job_id, timeout=90)[-1]
     assert final["state"] == "succeeded" and final["exports"] == "stored", final
     assert int(live.get(f"abstand:starts:{job_id}")) == 2  # the redelivered task wrote the exports alone
-    assert json.dumps(final["summary"], sort_keys=True) == json.dumps(first["summary"], sort_keys=True)
-    assert final["finished_at"] == first["finished_at"]
-    assert download(queue_client, job_id, "summary.json") == summary_then
+    assert same_numbers(final["summary"], first["summary"]) and final["finished_at"] == first["finished_at"]
+    assert same_numbers(json.loads(download(queue_client, job_id, "summary.json")), json.loads(summary_then))
     assert_every_artifact_stored(queue_client, final)
 
 
@@ -127,7 +136,7 @@ def test_a_worker_killed_whole_during_the_exports_is_noticed_and_another_writes_
     assert int(live.get(f"abstand:starts:{job_id}")) == 2
     record = live.hgetall(f"abstand:job:{job_id}")
     assert int(open(f"/proc/{pid_of(record)}/stat").read().rsplit(")", 1)[1].split()[1]) == second.proc.pid
-    assert download(queue_client, job_id, "summary.json") == summary_then
+    assert same_numbers(json.loads(download(queue_client, job_id, "summary.json")), json.loads(summary_then))
     assert_every_artifact_stored(queue_client, final)
 
 

@@ -56,11 +56,9 @@ def test_a_job_advances_through_the_stages_and_its_summary_equals_abstand_compar
     assert {"fetching", "loading", "distances", "uploading", "total"} <= set(final["timings"])
 
     expected = cli_summary(meshes_dir, tmp_path, "fandisk.obj", "fandisk-20pct.obj", ["sampling.count=20000"])
-    assert final["exports"] == "stored" and "picture" not in final["summary"]
-    # a job's summary is stored before the exports are drawn; what they drew and warned of comes after it
-    drawn = dict(final["summary"], picture=final["picture"],
-                 warnings=final["summary"]["warnings"] + final["exports_warnings"])
-    assert comparable(drawn) == comparable(expected)
+    # stored at succeeded without the exports, completed by them: once stored, as the CLI's
+    assert final["exports"] == "stored" and final["summary"]["picture"] == final["picture"]
+    assert comparable(final["summary"]) == comparable(expected)
     assert final["summary"]["inputs"]["reference"]["path"] == f"s3://{BUCKET}/svc/{stored_meshes['fandisk.obj']}"
 
     names = {a["name"] for a in final["artifacts"]}

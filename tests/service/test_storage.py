@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import json
 import time
 import zlib
 
@@ -172,8 +173,15 @@ def test_a_job_stores_its_numbers_before_it_draws_the_exports_and_lists_every_ar
     assert first["exports_pending"] == ["histogram.png", "histogram.svg", "legend.png", "preview.png"]
     assert [a["name"] for a in first["artifacts"]] == seen_while_exporting
     assert manifest["exports"] == "stored" and manifest["exports_pending"] == []
-    assert manifest["summary"] == first["summary"] and manifest["finished_at"] == first["finished_at"]
-    assert manifest["picture"]["legend"] == "legend.png"
+    assert manifest["finished_at"] == first["finished_at"]
+    # the numbers as reported at succeeded; the summary completed by what the exports drew, as the CLI's
+    assert manifest["summary"] == dict(first["summary"], picture=manifest["picture"],
+                                       artifacts=manifest["summary"]["artifacts"])
+    assert manifest["picture"]["legend"] == "legend.png" and "picture" not in first["summary"]
+    listed = [a["name"] for a in manifest["summary"]["artifacts"]]  # in the CLI's order: samples, exports, itself
+    assert listed[0] == "samples_actual_to_reference.npz" and listed[-1] == "summary.json"
+    assert sorted(listed[1:-1]) == first["exports_pending"]
+    assert json.loads(store.get_bytes(jobs.artifact_key("tenant-a", job["id"], "summary.json"))) == manifest["summary"]
     names = [a["name"] for a in manifest["artifacts"]]
     assert names == sorted(names) == _artifacts(store, job)
     assert set(first["exports_pending"]) <= set(names)
