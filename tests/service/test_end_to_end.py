@@ -56,6 +56,8 @@ def test_a_job_advances_through_the_stages_and_its_summary_equals_abstand_compar
     assert {"fetching", "loading", "distances", "uploading", "total"} <= set(final["timings"])
 
     expected = cli_summary(meshes_dir, tmp_path, "fandisk.obj", "fandisk-20pct.obj", ["sampling.count=20000"])
+    # stored at succeeded without the exports, completed by them: once stored, as the CLI's
+    assert final["exports"] == "stored" and final["summary"]["picture"] == final["picture"]
     assert comparable(final["summary"]) == comparable(expected)
     assert final["summary"]["inputs"]["reference"]["path"] == f"s3://{BUCKET}/svc/{stored_meshes['fandisk.obj']}"
 
