@@ -21,17 +21,21 @@ a step of ``x`` (the fit's coordinates) is ``sqrt(x^T H x / sigma^2)`` standard 
 that subsample determines (``H = J^T J`` of its kept points, ``sigma^2`` their residual variance). The
 steps still to come are estimated from the steps' contraction ``rho`` (the ratio of the last two on one
 subsample; Gauss-Newton on noisy data converges linearly) as ``rho / (1 - rho)`` times this one, or as
-this one on a subsample's first step. With ``precision`` the subsample grows once those are within
-``GROW_AT * precision`` standard deviations, and the fit on all points ends once they are within
-``precision`` (the pose is then known as well as its points' noise allows; a noise-free fit has no such
-floor and runs to ``tolerance``). Without it (the initial pose's
+this one on a subsample's first step. On all points, whose passes cost the most, the first step takes the
+``rho`` the subsample before measured (the same fit on an eighth of the points: the contraction is the
+fit's, not the subsample's; a second pass over every point that only confirms it costs as much as all the
+levels before, and would move the pose by less than its standard deviation). With ``precision`` the
+subsample grows once the steps to come are within ``GROW_AT * precision`` standard deviations, and the fit
+on all points ends once they are within ``precision`` (the pose is then known as well as its points' noise
+allows; a noise-free fit has no such floor and runs to ``tolerance``). Without it (the initial pose's
 short candidate fits) a subsample grows once no point moves more than ``rms / sqrt(m)``.
 
 :func:`best_fits` runs several fits of the same points from different starts in lockstep (the initial
 pose's candidates): one engine call per iteration for all of them.
 
-Each level's points are sorted once in the engine's processing order (the pose changes little within a
-level, so the locality holds) and the per-point work runs in :mod:`services.alignment.kernels`.
+The points are sorted once in the engine's processing order (of the actual's frame: a rigid motion keeps
+the neighbours; each level is a subset of them in that order) and the per-point work runs in
+:mod:`services.alignment.kernels`.
 """
 
 from __future__ import annotations
@@ -43,8 +47,8 @@ from typing import cast
 import numpy as np
 
 from services.alignment.analysis import held_step
-from services.alignment.kernels import normal_equations, place, tangent_planes
-from services.alignment.rigid import AXES, about_centre, apply, compose, rotation_matrix, rotation_vector
+from services.alignment.kernels import normal_equations, place, posed, tangent_planes
+from services.alignment.rigid import AXES, about_centre, compose, rotation_matrix, rotation_vector
 from services.distance.engine import BLOCK, DistanceResult, processing_order, surface_distances
 from services.distance.index import IndexCache, mesh_index
 
@@ -167,8 +171,9 @@ def best_fits(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, st
 
     ``prune``: a ratio; after each iteration a fit whose RMS is more than ``prune`` times the lowest of all
     fits and fell by less than ``STALLED`` of itself in its last iteration is stopped where it is (not
-    converged). For choosing the best start: such a fit would need many more iterations to come level.
-    None: every fit runs to its own end.
+    converged); and once a single fit is left running with the lowest RMS, it stops too. For choosing the
+    best start: a stalled fit far behind would need many more iterations to come level, and the one left
+    is the choice, which the caller refines anyway. None: every fit runs to its own end.
     """
     unknown = set(locked) - set(AXES)
     if unknown:
@@ -176,9 +181,11 @@ def best_fits(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, st
     if trim_mode not in TRIM_MODES:
         raise ValueError(f"unknown trim_mode {trim_mode!r}")
     pinned = index if isinstance(index, Pinned) else Pinned(vertices, faces, index)
+    points = np.ascontiguousarray(points, dtype=float)
+    order, rank = _orders(points, seed)
     problem = _Problem(points, vertices, faces, face_normals(vertices, faces) if normals is None else normals,
                        np.asarray(centre, dtype=float), diagonal, trim, trim_mode == "adaptive", free_mask(locked),
-                       max_iterations, tolerance, precision, np.random.default_rng(seed).permutation(len(points)))
+                       max_iterations, tolerance, precision, order, rank)
     runs = [_Run(problem, np.asarray(s, dtype=float), min(len(points), max(first, 1))) for s in starts]
     while True:
         active = [run for run in runs if not run.done]
@@ -192,6 +199,9 @@ def best_fits(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, st
                 # far worse than the best and hardly improving: it will not catch up in the iterations left
                 if not run.done and run.rms > prune * best and run.rms > (1.0 - STALLED) * run.previous_rms:
                     run.done = True
+            running = [run for run in runs if not run.done]
+            if len(runs) > 1 and len(running) == 1 and running[0].rms <= best:
+                running[0].done = True  # the lowest RMS left alone: the choice is made, its refinement is not ours
     return [run.fit() for run in runs]
 
 
@@ -211,7 +221,8 @@ class _Problem:
     max_iterations: int
     tolerance: float
     precision: float | None
-    order: np.ndarray
+    order: np.ndarray  # (N,) the points in the engine's processing order (of the actual's frame)
+    rank: np.ndarray  # (N,) the subsample draw's rank of each point of ``order``: a level of m is rank < m
 
 
 class _Run:
@@ -225,15 +236,18 @@ class _Run:
         self.iterations, self.converged, self.done = 0, False, problem.max_iterations < 1
         self.hessian, self.sigma2, self.rms, self.kept_fraction = np.zeros((6, 6)), 0.0, math.nan, 0.0
         self.previous_rms = math.inf  # the rms of the iteration before the last
+        self.contraction = math.nan  # the steps' contraction rho last measured (on any subsample)
         self.weak = np.zeros((6, 0))
         self._grow_to(m)
 
     def _grow_to(self, m: int) -> None:
         self.m = m
-        self.base = _level(self.start, self.problem.points, self.problem.order, m)
+        pr = self.problem
+        index = pr.order if m == len(pr.points) else pr.order[pr.rank < m]
+        self.base = np.empty((len(index), 3))
+        # a turn keeps the points' distances from the centre (reach): once per subsample
+        self.reach = posed(pr.points, index, self.start, pr.centre, self.base)
         self.lever, self.p = np.empty_like(self.base), np.empty_like(self.base)
-        # a turn keeps the points' distances from the centre: once per subsample
-        self.reach = _reach(self.base, self.problem.centre)
         self.last = math.inf  # the previous step in standard deviations (inf: none yet on this subsample)
 
     def queries(self) -> np.ndarray:
@@ -267,12 +281,15 @@ class _Run:
             self.r = rotation_matrix(rv)
         self.t = self.t + v
         # with a steady contraction rho the steps still to come add up to rho / (1 - rho) of this one
-        last = self.last
-        rho = deviations / last if 0.0 < last < math.inf and deviations < last else math.nan
+        last, n_points = self.last, len(pr.points)
+        if last < math.inf:  # a later step on this subsample: its contraction is measured
+            rho = deviations / last if 0.0 < deviations < last else math.nan  # (a zero step ends it anyway)
+            self.contraction = rho
+        else:  # the first: on all points, the contraction the level before measured (see the module's docstring)
+            rho = self.contraction if m == n_points else math.nan
         remaining = deviations * rho / (1.0 - rho) if rho == rho else deviations
         self.last = deviations
         still = moved <= pr.tolerance * pr.diagonal
-        n_points = len(pr.points)
         if m == n_points:
             if still or (pr.precision is not None and remaining <= pr.precision):
                 self.converged = self.done = True
@@ -314,16 +331,17 @@ def _measure(queries: list[np.ndarray], vertices: np.ndarray, faces: np.ndarray,
     return out
 
 
-def _level(start: np.ndarray, points: np.ndarray, order: np.ndarray, m: int) -> np.ndarray:
-    """(m, 3) the subsample of ``m`` points at the start pose, in the engine's processing order: the pose
-    changes little within a level, so the order sorted once keeps the queries' locality at every iteration."""
-    base = apply(start, points[order[:m]])
-    return base[processing_order(base)]
+def _orders(points: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the points' processing order, the rank of each of them in a random draw seeded by ``seed``).
 
-
-def _reach(base: np.ndarray, centre: np.ndarray) -> float:
-    """The largest distance of the (start-posed) points from the rotation centre."""
-    return float(np.sqrt(((base - centre) ** 2).sum(axis=1).max())) if len(base) else 0.0
+    A level of ``m`` points is the first ``m`` of the draw, measured in processing order: ``order[rank < m]``.
+    The order is the actual frame's: a rigid motion keeps which points are neighbours, so it serves every
+    start pose and level, and the points are sorted once per fit, not once per level and start.
+    """
+    order = processing_order(points)
+    drawn = np.empty(len(points), np.int64)
+    drawn[np.random.default_rng(seed).permutation(len(points))] = np.arange(len(points))
+    return order, drawn[order]
 
 
 def trimmed(residual: np.ndarray, trim: float, adaptive: bool = False) -> np.ndarray:

@@ -8,7 +8,8 @@ choice (the four proper ones) and keeps the one whose short trimmed fit ends wit
 ``global``: the same, with candidates for everything the moments leave open, each refined by a short
 trimmed point-to-plane fit on a small subsample and ranked by its trimmed RMS; the best is returned. The
 candidates' fits run in lockstep (:func:`services.alignment.fit.best_fits`, one engine call per iteration for
-all), and a finalist far worse than the best that has stalled is dropped (``PRUNE``).
+all), and a finalist far worse than the best that has stalled is dropped (``PRUNE``); the best one left
+running alone stops there (the fine fit refines it).
 
 - the 24 rotations that map the principal frame onto itself up to sign and order (the cube's rotation
   group): a partial scan's moments can swap or turn its axes, and this covers every swap;
@@ -61,7 +62,8 @@ def mesh_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
     centroid = (area @ t.sum(axis=1)) / (3.0 * total)
     d = t - centroid  # centred first: no cancellation for a part far from the origin
     s = d.sum(axis=1)
-    second = np.einsum("n,nki,nkj->ij", area, d, d) + np.einsum("n,ni,nj->ij", area, s, s)
+    corners = d.reshape(-1, 3)  # as matrix products: an einsum over (F, 3, 3) took several times as long
+    second = (corners * np.repeat(area, 3)[:, None]).T @ corners + (s * area[:, None]).T @ s
     return centroid, second / (12.0 * total)
 
 

@@ -1,5 +1,5 @@
-"""The best fit's per-point work in one pass each (numba): placing the points, their tangent planes, and the
-normal equations of the kept ones.
+"""The best fit's per-point work in one pass each (numba): a subsample at the start pose, placing its points,
+their tangent planes, and the normal equations of the kept ones.
 
 On a million points the numpy version of these steps took about as long as the engine's distances
 themselves (temporaries of (N, 3) and (N, 6) for each operation); each kernel here reads its inputs once.
@@ -26,6 +26,24 @@ def place(base, r, centre, t, lever, moved):
             value = (r[k, 0] * x + r[k, 1] * y) + r[k, 2] * z
             lever[i, k] = value
             moved[i, k] = (value + centre[k]) + t[k]
+
+
+@njit(parallel=True, cache=True)
+def posed(points, index, matrix, centre, base):
+    """base[i] = R points[index[i]] + t (``matrix`` (4, 4); in :func:`services.alignment.rigid.apply`'s
+    order of sums); returns the largest ``|base[i] - centre|``."""
+    n = index.shape[0]
+    reach2 = np.zeros(n)
+    for i in prange(n):
+        j = index[i]
+        x, y, z = points[j, 0], points[j, 1], points[j, 2]
+        square = 0.0
+        for k in range(3):
+            value = ((x * matrix[k, 0] + y * matrix[k, 1]) + z * matrix[k, 2]) + matrix[k, 3]
+            base[i, k] = value
+            square += (value - centre[k]) * (value - centre[k])
+        reach2[i] = square
+    return math.sqrt(reach2.max()) if n else 0.0
 
 
 @njit(parallel=True, cache=True)
@@ -93,6 +111,7 @@ def warm_up() -> None:
     base = np.zeros((2, 3))
     lever, moved = np.empty_like(base), np.empty_like(base)
     place(base, np.eye(3), np.zeros(3), np.zeros(3), lever, moved)
+    posed(base, np.arange(2), np.eye(4), np.zeros(3), lever)
     normal, residual = np.empty_like(base), np.empty(2)
     tangent_planes(moved, base, np.zeros(2), np.zeros(2, np.int64), np.array([[0.0, 0.0, 1.0]]), 1e-12, 1e-9,
                    normal, residual)

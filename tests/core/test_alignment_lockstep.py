@@ -50,7 +50,7 @@ def test_fits_in_lockstep_are_bit_for_bit_each_start_fitted_alone(flange_case, c
     assert len({fit.iterations for fit in together}) > 1  # the starts ended at different iterations
 
 
-def test_pruning_stops_a_stalled_far_worse_fit_and_leaves_the_best_alone(flange_case):
+def test_pruning_stops_a_stalled_far_worse_fit_then_the_best_left_alone(flange_case):
     reference, points, _, rng = flange_case
     common = dict(centre=rotation_centre(reference), diagonal=reference.diagonal, trim=0.1, max_iterations=30,
                   tolerance=1e-6, first=len(points))
@@ -58,9 +58,18 @@ def test_pruning_stops_a_stalled_far_worse_fit_and_leaves_the_best_alone(flange_
     starts = [nudged(np.eye(4), 2.0, 0.005 * reference.diagonal, rng), flipped]
     plain = best_fits(points, reference.vertices, reference.faces, starts=starts, **common)
     pruned = best_fits(points, reference.vertices, reference.faces, starts=starts, prune=4.0, **common)
-    assert np.array_equal(pruned[0].transform, plain[0].transform) and pruned[0].converged
     assert plain[1].rms > 4.0 * plain[0].rms  # far worse, with or without pruning
     assert pruned[1].iterations < plain[1].iterations and not pruned[1].converged
+    # then the best is the one left running: the choice is made, it stops in the same iteration, where the
+    # fit from its start alone stood then (bit for bit)
+    assert pruned[0].iterations == pruned[1].iterations < plain[0].iterations and not pruned[0].converged
+    common["max_iterations"] = pruned[0].iterations
+    alone = best_fit(points, reference.vertices, reference.faces, start=starts[0], **common)
+    assert np.array_equal(pruned[0].transform, alone.transform) and pruned[0].rms == alone.rms
+    # one start alone is not a choice: it runs to its end
+    single = best_fits(points, reference.vertices, reference.faces, starts=starts[:1], prune=4.0,
+                       **{**common, "max_iterations": 30})
+    assert np.array_equal(single[0].transform, plain[0].transform) and single[0].converged
 
 
 def test_the_adaptive_trim_keeps_what_lies_within_three_robust_sigma():
