@@ -18,9 +18,11 @@
   the same threads (OMP_NUM_THREADS and NUMBA_NUM_THREADS as set). Errors at the scan's centroid.
 - large: a 1M-point scan of ogre.obj (124k faces) aligned with ``scan-to-cad``'s alignment (``initial =
   global``; ``--trim-mode`` overrides its ``trim_mode``), against the time of the comparison's distances for
-  the same 1M points.
+  the same 1M points. ``--baseline DIR``: another checkout's ``services/alignment`` beside this tree's, the
+  two alternated run by run in one process (before and after a change, under the same load).
 
-Each table row ends in the 1-minute load average when it was printed (``os.getloadavg``).
+Each table row ends in the 1-minute load average when it was printed (``os.getloadavg``); the large case also
+gives the alignment's CPU time (all its threads: ``time.process_time``), which a busy machine inflates less.
 
 Figures are medians; the machine's load shows in the times (bench/README.md says how they were taken).
 """
@@ -149,7 +151,27 @@ def scans(cases: int, start_deg: float, start_shift: float, meshes: list[str]) -
             print(f"| {name} | {label} | {m[0]:.3f} | {m[1]:.4f} | {m[2]:.3f} | {m[3]:.2f} | {load()} |", flush=True)
 
 
-def large(repeats: int, trim_mode: str | None) -> None:
+def baseline_align(checkout: Path):
+    """``align`` of another checkout's ``services/alignment`` (align, fit, initial: the modules a change to the
+    fit touches), loaded beside this one's as the package ``baseline_alignment``; the rest is this tree's."""
+    import importlib.util
+    import types
+
+    package = types.ModuleType("baseline_alignment")
+    package.__path__ = []
+    sys.modules["baseline_alignment"] = package
+    for name in ("fit", "initial", "align"):  # each after those it imports
+        source = (checkout / "services" / "alignment" / f"{name}.py").read_text()
+        for other in ("fit", "initial"):
+            source = source.replace(f"services.alignment.{other} import", f"baseline_alignment.{other} import")
+        spec = importlib.util.spec_from_loader(f"baseline_alignment.{name}", loader=None)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module
+        exec(compile(source, str(checkout / "services" / "alignment" / f"{name}.py"), "exec"), module.__dict__)
+    return sys.modules["baseline_alignment.align"].align
+
+
+def large(repeats: int, trim_mode: str | None, baseline: Path | None = None) -> None:
     reference = load_surface(shared_meshes_dir() / "ogre.obj")
     diagonal = reference.diagonal
     rng = np.random.default_rng(3000)
@@ -163,23 +185,38 @@ def large(repeats: int, trim_mode: str | None) -> None:
     chosen = resolve("scan-to-cad", {"alignment": {"trim_mode": trim_mode}} if trim_mode else None).alignment
     print(f"\n## 1M-point scan against ogre.obj (124k faces), scan-to-cad (initial = global, trim {chosen.trim}, "
           f"trim_mode {chosen.trim_mode})\n")
-    print("| run | alignment (s) | iterations | converged | distances (s) | ratio | translation error / noise | "
-          "rotation error (deg) | load |")
-    print("| ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
-    ratios = []
+    codes = {"this tree": align}
+    if baseline is not None:
+        codes["baseline"] = baseline_align(baseline)
+        for code in codes.values():  # a first run each outside the clock (imports, numba's cache)
+            code(reference, scan, chosen, index=cache)
+    print("| code | run | alignment (s) | alignment CPU (s) | iterations | converged | distances (s) | ratio | "
+          "translation error / noise | rotation error (deg) | load |")
+    print("| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+    ratios: dict[str, list] = {name: [] for name in codes}
     for run in range(repeats):  # alternately, so that a change of the machine's load touches both alike
-        clock = time.perf_counter()
-        _, block = align(reference, scan, chosen, index=cache)
-        aligned = time.perf_counter() - clock
-        moved_points = apply(np.array(block["transform"]), scan_points)
-        clock = time.perf_counter()
-        surface_distances(moved_points, reference.vertices, reference.faces, index=cache)
-        distances = time.perf_counter() - clock
-        ratios.append(aligned / distances)
-        shift, turn = errors(np.array(block["transform"]), truth, points.mean(axis=0), diagonal)
-        print(f"| {run + 1} | {aligned:.2f} | {block['iterations']} | {block['converged']} | {distances:.2f} | "
-              f"{aligned / distances:.1f} | {shift * diagonal / (1e-3 * diagonal):.3f} | {turn:.4f} | {load()} |", flush=True)
-    print(f"\nmedian ratio {np.median(ratios):.1f}")
+        for name in (list(codes) if run % 2 == 0 else list(codes)[::-1]):
+            clock, cpu = time.perf_counter(), time.process_time()
+            _, block = codes[name](reference, scan, chosen, index=cache)
+            aligned, cpu = time.perf_counter() - clock, time.process_time() - cpu
+            moved_points = apply(np.array(block["transform"]), scan_points)
+            clock = time.perf_counter()
+            surface_distances(moved_points, reference.vertices, reference.faces, index=cache)
+            distances = time.perf_counter() - clock
+            ratios[name].append((aligned, distances, aligned / distances, cpu))
+            shift, turn = errors(np.array(block["transform"]), truth, points.mean(axis=0), diagonal)
+            print(f"| {name} | {run + 1} | {aligned:.2f} | {cpu:.2f} | {block['iterations']} | {block['converged']} | {distances:.2f} | "
+                  f"{aligned / distances:.1f} | {shift * diagonal / (1e-3 * diagonal):.4f} | {turn:.5f} | {load()} |",
+                  flush=True)
+    for name, rows in ratios.items():
+        a = np.median(np.array(rows), axis=0)
+        print(f"\n{name}: median alignment {a[0]:.2f} s (CPU {a[3]:.2f} s), distances {a[1]:.2f} s, ratio {a[2]:.1f}",
+              end="")
+        if name != "this tree":  # each run's pair ran one right after the other
+            mine, theirs = np.array(ratios["this tree"]), np.array(rows)
+            print(f"; this tree's over the baseline's, run by run (median): alignment {np.median(mine[:, 0] / theirs[:, 0]):.2f}, "
+                  f"its CPU time {np.median(mine[:, 3] / theirs[:, 3]):.2f}", end="")
+    print()
 
 
 def main() -> None:
@@ -192,6 +229,8 @@ def main() -> None:
     parser.add_argument("--start-deg", type=float, default=5.0)
     parser.add_argument("--start-shift", type=float, default=0.02)
     parser.add_argument("--trim-mode", choices=["fixed", "adaptive"], help="large: override scan-to-cad's")
+    parser.add_argument("--baseline", type=Path, help="large: also another checkout's alignment, alternated with "
+                        "this tree's in the same process (e.g. the main checkout: before and after a change)")
     args = parser.parse_args()
     surface_distances(np.zeros((1, 3)), np.eye(3), np.array([[0, 1, 2]]))  # compile / load the kernels first
     warm_up_alignment()
@@ -200,7 +239,7 @@ def main() -> None:
     if args.only in (None, "scans"):
         scans(args.cases, args.start_deg, args.start_shift, args.meshes.split(","))
     if args.only in (None, "large"):
-        large(args.repeats, args.trim_mode)
+        large(args.repeats, args.trim_mode, args.baseline)
 
 
 if __name__ == "__main__":

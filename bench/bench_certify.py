@@ -6,7 +6,10 @@
 For each pair: the plain run (samples only, plus the one-pass bound from the source's vertices) and the
 certified run, timed as the pipeline times them (``timings.distances`` and ``timings.certify``), each in
 its own process after a warm-up run (numba's cache loaded); the sampled max, the bounds, the gap in units
-of the diagonal and the exact distances the refinement measured. Figures: bench/README.md.
+of the diagonal and the exact distances the refinement measured. ``--cgal``: CGAL's
+``Polygon_mesh_processing::bounded_error_Hausdorff_distance`` on the same pairs and bound, by a small C++
+program (bench/cgal_bounded_hausdorff.cpp) compiled here against Debian's libcgal-dev (GPL: bench only).
+Figures: bench/README.md.
 """
 
 from __future__ import annotations
@@ -53,6 +56,33 @@ def one_run(reference: str, actual: str, certify: bool, epsilon: float, count: i
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+CGAL_SOURCE = REPO / "bench" / "cgal_bounded_hausdorff.cpp"
+CGAL_HEADER = Path("/usr/include/CGAL/Polygon_mesh_processing/distance.h")
+
+
+def cgal_program(work: Path) -> Path | None:
+    """The CGAL program compiled into ``work`` (once per source version), or None without Debian's libcgal-dev.
+
+    CGAL's Polygon Mesh Processing is GPL: the program is built here for the bench, never shipped or imported.
+    """
+    import hashlib
+
+    if not CGAL_HEADER.exists():
+        print("CGAL rows left out: no libcgal-dev (apt-get install libcgal-dev)", file=sys.stderr)
+        return None
+    binary = work / f"cgal-{hashlib.sha256(CGAL_SOURCE.read_bytes()).hexdigest()[:12]}"
+    if not binary.exists():
+        subprocess.run(["g++", "-O2", "-DNDEBUG", "-std=c++17", str(CGAL_SOURCE), "-o", str(binary), "-lgmp",
+                        "-lmpfr"], check=True)
+    return binary
+
+
+def cgal_run(binary: Path, reference: Path, actual: Path, bound: float) -> dict:
+    done = subprocess.run([str(binary), str(reference), str(actual), repr(bound)], capture_output=True, text=True,
+                          check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--meshes", default=os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared/data/meshes"))
@@ -60,12 +90,16 @@ def main() -> None:
     parser.add_argument("--epsilon", type=float, default=1e-4)
     parser.add_argument("--samples", type=int, default=200_000)
     parser.add_argument("--work", default="/tmp/abstand-bench-certify")
+    parser.add_argument("--cgal", action="store_true",
+                        help="also CGAL's bounded_error_Hausdorff_distance at the same bound (needs libcgal-dev, g++)")
     args = parser.parse_args()
     meshes, work = Path(args.meshes), Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    binary = cgal_program(work) if args.cgal else None
+    beside = []
     print("| pair | direction | sampled max / diag | plain bounds / diag | certified bounds / diag | gap / diag "
-          "| refined points | distances s | plain bound s | certify s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| refined points | distances s | plain bound s | certify s | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for pair in args.pairs.split(","):
         left, right = pair.split(":")
         reference = meshes / left
@@ -80,7 +114,23 @@ def main() -> None:
                   f"| [{p['max']['lower'] / diag:.6f}, {p['max']['upper'] / diag:.6f}] "
                   f"| [{b['max']['lower'] / diag:.6f}, {b['max']['upper'] / diag:.6f}] | {b['gap'] / diag:.1e} "
                   f"| {b['measured']:,} | {cert['timings']['distances']:.2f} | {plain['timings']['certify']:.2f} "
-                  f"| {cert['timings']['certify']:.2f} |")
+                  f"| {cert['timings']['certify']:.2f} | {os.getloadavg()[0]:.1f} |", flush=True)
+        if binary is not None:  # right after ours, under the same load
+            beside.append((left, actual.name, diag, cert, cgal_run(binary, reference, actual, args.epsilon * diag)))
+    if beside:
+        print("\nCGAL's bounded_error_Hausdorff_distance (sequential; its value is a lower bound, the distance lies "
+              "within the bound above it) beside the certified bounds, epsilon "
+              f"{args.epsilon:g} of the diagonal for both:\n")
+        print("| pair | direction | certified bounds / diag | gap / diag | CGAL value / diag | CGAL s | CGAL CPU s "
+              "| certify s (both directions) | load |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for left, name, diag, cert, theirs in beside:
+            for direction, d in cert["directions"].items():
+                b, c = d["bounds"], theirs[direction]
+                print(f"| {left} vs {name} | {direction} | [{b['max']['lower'] / diag:.6f}, "
+                      f"{b['max']['upper'] / diag:.6f}] | {b['gap'] / diag:.1e} | {c['value'] / diag:.6f} "
+                      f"| {c['seconds']:.2f} | {c['cpu']:.2f} | {cert['timings']['certify']:.2f} "
+                      f"| {os.getloadavg()[0]:.1f} |")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ import numpy as np
 from services.alignment.analysis import name_directions, uncertainty
 from services.alignment.fit import PRECISION, Pinned, best_fit, face_normals
 from services.alignment.initial import initial_pose, mesh_moments, point_moments
-from services.alignment.rigid import apply, describe, identity, rigidity_problem, rotate
+from services.alignment.kernels import moved_rows
+from services.alignment.rigid import describe, identity, rigidity_problem
 from services.alignment.rps import reference_point_fit
 from services.distance.index import IndexCache
 from services.errors import AbstandInputError
@@ -35,9 +36,18 @@ def block(mode: str, transform: np.ndarray, **fields) -> dict:
 
 
 def moved(surface: Surface, transform: np.ndarray) -> Surface:
-    """A copy of ``surface`` in the reference frame (points by :func:`apply`, normals rotated)."""
-    normals = None if surface.point_normals is None else rotate(transform, surface.point_normals)
-    return dataclasses.replace(surface, vertices=apply(transform, surface.vertices), point_normals=normals,
+    """A copy of ``surface`` in the reference frame: the numbers of :func:`services.alignment.rigid.apply` for
+    the points and of ``rotate`` for the normals, in one parallel pass each."""
+    matrix = np.ascontiguousarray(transform, dtype=float)
+
+    def rows(values: np.ndarray, translate: bool) -> np.ndarray:
+        values = np.ascontiguousarray(values, dtype=float)
+        out = np.empty_like(values)
+        moved_rows(values, matrix, translate, out)
+        return out
+
+    normals = None if surface.point_normals is None else rows(surface.point_normals, False)
+    return dataclasses.replace(surface, vertices=rows(surface.vertices, True), point_normals=normals,
                                report=dict(surface.report))
 
 

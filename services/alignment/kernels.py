@@ -47,6 +47,17 @@ def posed(points, index, matrix, centre, base):
 
 
 @njit(parallel=True, cache=True)
+def moved_rows(points, matrix, translate, out):
+    """out[i] = R points[i] (+ t with ``translate``): :func:`services.alignment.rigid.apply` (and ``rotate``)
+    in one parallel pass, with their order of sums, so the same numbers bit for bit."""
+    for i in prange(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for k in range(3):
+            value = (x * matrix[k, 0] + y * matrix[k, 1]) + z * matrix[k, 2]
+            out[i, k] = value + matrix[k, 3] if translate else value
+
+
+@njit(parallel=True, cache=True)
 def tangent_planes(p, closest, distance, face, face_normals, far_limit, edge, normal, residual):
     """Each point's tangent plane at its closest point ``q`` (see :mod:`services.alignment.fit`).
 
@@ -112,6 +123,7 @@ def warm_up() -> None:
     lever, moved = np.empty_like(base), np.empty_like(base)
     place(base, np.eye(3), np.zeros(3), np.zeros(3), lever, moved)
     posed(base, np.arange(2), np.eye(4), np.zeros(3), lever)
+    moved_rows(base, np.eye(4), True, lever)
     normal, residual = np.empty_like(base), np.empty(2)
     tangent_planes(moved, base, np.zeros(2), np.zeros(2, np.int64), np.array([[0.0, 0.0, 1.0]]), 1e-12, 1e-9,
                    normal, residual)

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 import services.alignment.fit as fit_module
-from services.alignment.align import rotation_centre
+from services.alignment.align import moved, rotation_centre
 from services.alignment.fit import PRECISION, best_fit
 from services.alignment.initial import mesh_moments
 from services.alignment.kernels import posed
-from services.alignment.rigid import apply, pose, rotation_matrix, rotation_vector
+from services.alignment.rigid import apply, pose, rotate, rotation_matrix, rotation_vector
 from services.distance.index import IndexCache
-from services.surface.load import load_surface
+from services.surface.load import Surface, load_surface
 from tests.core.scans import partial_scan
 
 
@@ -54,6 +54,18 @@ def test_a_subsample_is_placed_with_the_numbers_of_rigid_apply():
     expected = apply(matrix, points[index])
     assert np.array_equal(base, expected)  # bit for bit: the same order of sums
     assert reach == np.sqrt(((expected - centre) ** 2).sum(axis=1)).max()
+
+
+def test_a_moved_surface_has_the_numbers_of_rigid_apply_and_rotate():
+    rng = np.random.default_rng(9)
+    points = rng.normal(size=(4000, 3)) * 30.0
+    normals = rng.normal(size=(4000, 3))
+    normals[:10] = 0.0  # zero normals (a cloud without them) stay zero, signs included
+    matrix = pose(rotation_matrix(rng.normal(size=3)), rng.normal(size=3) * 5.0)
+    out = moved(Surface("scan", points, None, normals, {}), matrix)
+    assert np.array_equal(out.vertices, apply(matrix, points))
+    assert np.array_equal(out.point_normals, rotate(matrix, normals))
+    assert np.array_equal(np.signbit(out.point_normals), np.signbit(rotate(matrix, normals)))
 
 
 @pytest.fixture(scope="module")
