@@ -8,7 +8,8 @@ certified run, timed as the pipeline times them (``timings.distances`` and ``tim
 its own process after a warm-up run (numba's cache loaded); the sampled max, the bounds, the gap in units
 of the diagonal and the exact distances the refinement measured. ``--cgal``: CGAL's
 ``Polygon_mesh_processing::bounded_error_Hausdorff_distance`` on the same pairs and bound, by a small C++
-program (bench/cgal_bounded_hausdorff.cpp) compiled here against Debian's libcgal-dev (GPL: bench only).
+program (bench/cgal_bounded_hausdorff.cpp) compiled here against Debian's libcgal-dev (GPL: bench only);
+``--sacht-jacobson``: Sacht and Jacobson's cascading upper bounds (their package, ``cascading-upper-bounds``).
 Figures: bench/README.md.
 """
 
@@ -47,8 +48,10 @@ def one_run(reference: str, actual: str, certify: bool, epsilon: float, count: i
         f"'statistics': {{'certify': {certify}, 'certify_epsilon': {epsilon}}}, "
         "'export': {'formats': [], 'samples': False}})\n"
         f"run_comparison({reference!r}, {actual!r}, p, {out!r} + '/warm')\n"
+        "import time\ncpu = time.process_time()\n"
         f"s = run_comparison({reference!r}, {actual!r}, p, {out!r})\n"
-        "print(json.dumps({'timings': s['timings'], 'scale': s['scale'], 'directions': {n: {'max': d['max'], "
+        "cpu = time.process_time() - cpu\n"
+        "print(json.dumps({'timings': s['timings'], 'scale': s['scale'], 'cpu': cpu, 'directions': {n: {'max': d['max'], "
         "'bounds': d['bounds']} for n, d in s['directions'].items()}}))\n"
     )
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -83,6 +86,30 @@ def cgal_run(binary: Path, reference: Path, actual: Path, bound: float) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def sacht_jacobson(reference: Path, actual: Path, bound: float) -> dict:
+    """Sacht and Jacobson's cascading upper bounds (``cascading-upper-bounds`` on PyPI, their code, MPL 2.0) in
+    both directions at the absolute ``bound`` on the gap, on the meshes as Abstand loads them."""
+    import time
+
+    import numpy as np
+    from cascading_upper_bounds import pompeiu_hausdorff
+
+    from services.surface.load import load_surface
+
+    ref, act = load_surface(reference), load_surface(actual)
+
+    def arrays(s):
+        return np.ascontiguousarray(s.vertices, dtype=np.float64), np.ascontiguousarray(s.faces, dtype=np.int32)
+
+    out = {}
+    for name, (a, b) in {"actual_to_reference": (act, ref), "reference_to_actual": (ref, act)}.items():
+        clock, cpu = time.perf_counter(), time.process_time()
+        lower, upper, *_ = pompeiu_hausdorff(*arrays(a), *arrays(b), bound, 1e6, False)
+        out[name] = {"lower": lower, "upper": upper, "seconds": time.perf_counter() - clock,
+                     "cpu": time.process_time() - cpu}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--meshes", default=os.environ.get("ABSTAND_SHARED_MESHES", REPO.parent / "shared/data/meshes"))
@@ -92,6 +119,8 @@ def main() -> None:
     parser.add_argument("--work", default="/tmp/abstand-bench-certify")
     parser.add_argument("--cgal", action="store_true",
                         help="also CGAL's bounded_error_Hausdorff_distance at the same bound (needs libcgal-dev, g++)")
+    parser.add_argument("--sacht-jacobson", action="store_true",
+                        help="also Sacht and Jacobson's cascading upper bounds (pip: cascading-upper-bounds)")
     args = parser.parse_args()
     meshes, work = Path(args.meshes), Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -115,22 +144,33 @@ def main() -> None:
                   f"| [{b['max']['lower'] / diag:.6f}, {b['max']['upper'] / diag:.6f}] | {b['gap'] / diag:.1e} "
                   f"| {b['measured']:,} | {cert['timings']['distances']:.2f} | {plain['timings']['certify']:.2f} "
                   f"| {cert['timings']['certify']:.2f} | {os.getloadavg()[0]:.1f} |", flush=True)
-        if binary is not None:  # right after ours, under the same load
-            beside.append((left, actual.name, diag, cert, cgal_run(binary, reference, actual, args.epsilon * diag)))
+        if binary is not None or args.sacht_jacobson:  # right after ours, under the same load
+            bound = args.epsilon * diag
+            beside.append((left, actual.name, diag, cert, cert["cpu"],
+                           cgal_run(binary, reference, actual, bound) if binary is not None else None,
+                           sacht_jacobson(reference, actual, bound) if args.sacht_jacobson else None,
+                           os.getloadavg()[0]))
     if beside:
-        print("\nCGAL's bounded_error_Hausdorff_distance (sequential; its value is a lower bound, the distance lies "
-              "within the bound above it) beside the certified bounds, epsilon "
-              f"{args.epsilon:g} of the diagonal for both:\n")
-        print("| pair | direction | certified bounds / diag | gap / diag | CGAL value / diag | CGAL s | CGAL CPU s "
-              "| certify s (both directions) | load |")
-        print("|---|---|---|---|---|---|---|---|---|")
-        for left, name, diag, cert, theirs in beside:
+        print("\nThe same bound on the gap, epsilon "
+              f"{args.epsilon:g} of the diagonal, by other methods: Sacht and Jacobson's cascading upper bounds "
+              "(S&J: lower and upper bound, one thread) and CGAL's bounded_error_Hausdorff_distance (sequential; its "
+              "value is its lower bound, the distance lies within the bound above it). Ours: the certified run "
+              "above, both directions in one time; its CPU time is the whole certified run's (all threads; loading, "
+              "sampling and distances included: more than the certification's own).\n")
+        print("| pair | direction | certified bounds / diag | certify s (both) | certified run CPU s "
+              "| S&J bounds / diag | S&J s | S&J CPU s | CGAL value / diag | CGAL s | CGAL CPU s | load |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for left, name, diag, cert, run_cpu, cgal, sj, at in beside:
             for direction, d in cert["directions"].items():
-                b, c = d["bounds"], theirs[direction]
+                b = d["bounds"]
+                theirs = (f"[{sj[direction]['lower'] / diag:.6f}, {sj[direction]['upper'] / diag:.6f}] "
+                          f"| {sj[direction]['seconds']:.2f} | {sj[direction]['cpu']:.2f}") if sj else "| |"
+                other = (f"{cgal[direction]['value'] / diag:.6f} | {cgal[direction]['seconds']:.2f} "
+                         f"| {cgal[direction]['cpu']:.2f}") if cgal else "| |"
                 print(f"| {left} vs {name} | {direction} | [{b['max']['lower'] / diag:.6f}, "
-                      f"{b['max']['upper'] / diag:.6f}] | {b['gap'] / diag:.1e} | {c['value'] / diag:.6f} "
-                      f"| {c['seconds']:.2f} | {c['cpu']:.2f} | {cert['timings']['certify']:.2f} "
-                      f"| {os.getloadavg()[0]:.1f} |")
+                      f"{b['max']['upper'] / diag:.6f}] | {cert['timings']['certify']:.2f} | {run_cpu:.2f} "
+                      f"| {theirs} | {other} "
+                      f"| {at:.1f} |")
 
 
 if __name__ == "__main__":
