@@ -187,7 +187,7 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
             connection.execute(text("UPDATE jobs SET max_deviation = :m, tolerance_upper = 0.5 WHERE id = :id"),
                                {"m": row["max_deviation"], "id": row["id"]})
     database.upgrade(engine)
-    assert database.current_revision(engine) == database.head_revision() == "0005"
+    assert database.current_revision(engine) == database.head_revision() == "0006"
     assert set(inspect(engine).get_table_names()) >= {"jobs", "job_labels", "batches", "webhooks", "index_state"}
     with engine.connect() as connection:  # the migrations make exactly the tables the code expects
         assert compare_metadata(MigrationContext.configure(connection), metadata) == []
@@ -208,6 +208,98 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
     with engine.connect() as connection:
         assert connection.execute(text("SELECT count(*) FROM job_labels")).scalar() == 100
         assert connection.execute(text("SELECT count(*) FROM jobs")).scalar() == 50
+
+
+def figured(tenant: str, n: int, seed: int) -> list[dict]:
+    """:func:`synthetic` rows with every figure of a trend's point and the band, and labels that JSON
+    escapes (quotes, backslashes, accents, emoji) or that are empty."""
+    rng = random.Random(seed)
+    out = []
+    for row in synthetic(tenant, n, seed):
+        figures = {name: rng.random() if row["state"] == "succeeded" and rng.random() < 0.9 else None
+                   for name in rows.FIGURES + rows.BAND}
+        labels = dict(row["labels"], **({"note": rng.choice(['é "x"', "a\\b", "Ω 🙂", "", "\t"])}
+                                        if rng.random() < 0.5 else {}))
+        out.append({**row, **figures, "max_deviation": row["max_deviation"], "labels": labels,
+                    "error": {"type": "invalid-input", "detail": "ünreadable"} if row["state"] == "failed" else None,
+                    "samples_bytes": rng.randrange(10**9), "records_bytes": rng.randrange(10**5),
+                    "finished_ms": row["created_ms"] + 5000 if row["state"] in spec.TERMINAL else None})
+    return out
+
+
+def insert_at_0005(engine, made: list[dict]) -> None:
+    """``made`` written as the index of revision 0005 held it: ids as text, every figure in ``jobs`` too,
+    JSON as SQLAlchemy's default serializer wrote it (spaces, non-ASCII escaped)."""
+    columns = ["tenant", "id", "state", "created_ms", "started_ms", "finished_ms", "attempts", "labels", "passed",
+               "verdict", "error", *rows.FIGURES, *rows.BAND, "purged", "samples_bytes", "exports_bytes",
+               "records_bytes"]
+    point = ["created_ms", *rows.FIGURES, *rows.BAND]
+    with engine.begin() as connection:
+        for row in made:
+            values = {name: row.get(name) for name in columns}
+            values.update({name: json.dumps(row[name]) for name in ("labels", "verdict", "error")}, purged=0)
+            connection.execute(text(f"INSERT INTO jobs ({', '.join(columns)}) "
+                                    f"VALUES ({', '.join(':' + name for name in columns)})"), values)
+            for key, value in row["labels"].items():
+                label = {"tenant": row["tenant"], "key": key, "value": value, "job_id": row["id"],
+                         **{name: row[name] if name == "created_ms" or row["state"] == "succeeded" else None
+                            for name in point}}
+                connection.execute(text(f"INSERT INTO job_labels ({', '.join(label)}) "
+                                        f"VALUES ({', '.join(':' + name for name in label)})"), label)
+
+
+def everything(index, made: list[dict]) -> dict:
+    """What the index answers about ``made``: every page of every filter, every trend, counts, bytes, and
+    the JSON text it stores."""
+    out: dict = {"counts": index.counts(), "bytes": index.stored_bytes()}
+    for tenant in sorted({row["tenant"] for row in made}):
+        labels = sorted({(k, v) for row in made if row["tenant"] == tenant for k, v in row["labels"].items()})
+        out[tenant, "all"] = [index.list_jobs(tenant, limit=500)[0], all_pages(index, tenant, 9)]
+        out[tenant, "failed"] = all_pages(index, tenant, 4, states=["failed"], verdict=None)
+        for key, value in labels:
+            out[tenant, key, value] = all_pages(index, tenant, 6, labels={key: value})
+            for figure in rows.FIGURES:
+                out[tenant, key, value, figure] = index.trend(tenant, figure, labels={key: value})
+    with index.engine.connect() as connection:
+        out["json"] = sorted((tuple(row) for row in connection.execute(text(
+            "SELECT CAST(labels AS TEXT), CAST(verdict AS TEXT), CAST(error AS TEXT) FROM jobs"))), key=repr)
+    return out
+
+
+def test_revision_0006_keeps_every_answer_of_a_populated_index_and_goes_back(url, tmp_path, request):
+    """A 0005 index upgraded to 0006 answers exactly as an index the code writes at 0006 (listings,
+    filters, pages, trends, counts, the JSON text), and back to 0005 and up again it still does."""
+    made = figured("t-1", 150, 11) + figured("t-2", 60, 12)
+    fresh = open_index(f"sqlite:///{tmp_path / 'fresh.sqlite3'}" if url.startswith("sqlite")
+                       else request.getfixturevalue("postgres").new_database())
+    engine = database.connect(url)
+    database.upgrade(engine, "0005")
+    insert_at_0005(engine, made)
+    database.upgrade(engine)
+    assert database.current_revision(engine) == "0006"
+    migrated = everything(open_index(url), made)
+    fresh.put_many(made)
+    expected = everything(fresh, made)
+    assert migrated == expected
+    stored = [value for values in migrated["json"] for value in values if value is not None]
+    assert all(value == database.dumps(json.loads(value)) for value in stored)  # compact, UTF-8 as it is
+    assert any("é" in value for value in stored) and not any("\\u00e9" in value for value in stored)
+    with engine.connect() as connection:
+        columns = {column["name"] for column in inspect(connection).get_columns("jobs")}
+    assert columns.isdisjoint({"mean", "rms", "p90", "share_in_tolerance", "tolerance_lower", "tolerance_upper",
+                               "min_share"}) and "max_deviation" in columns
+    database.upgrade(engine, "0006")  # current: nothing to do
+    from alembic import command
+
+    config = database.alembic_config()
+    with engine.begin() as connection:
+        config.attributes["connection"] = connection
+        command.downgrade(config, "0005")
+    with engine.connect() as connection:
+        ids = {job_id for (job_id,) in connection.execute(text("SELECT id FROM jobs"))}
+    assert ids == {row["id"] for row in made}  # text again
+    database.upgrade(engine)
+    assert everything(open_index(url), made) == expected
 
 
 def store_with_jobs(root) -> tuple[FileStorage, list[dict]]:

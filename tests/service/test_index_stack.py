@@ -23,7 +23,9 @@ from service_stack import (
     wait_worker_ready,
     worker_process,
 )
-from sqlalchemy import create_engine, text
+from sqlalchemy import create_engine, delete, select, text
+
+from services.jobs.index.models import job_labels, jobs
 
 QUEUE = "index-pg"
 LONG = {"sampling": {"count": 1_000_000}, "export": {"formats": []}}
@@ -50,10 +52,16 @@ def stack(request, api_url, index_database, env):
 
 
 def index_row(engine, job_id: str) -> dict | None:
-    with engine.connect() as connection:
-        row = connection.execute(text("SELECT * FROM jobs WHERE tenant = 'tenant-a' AND id = :id"),
-                                 {"id": job_id}).first()
+    with engine.connect() as connection:  # the models' types: ids are stored as their bytes
+        row = connection.execute(select(jobs).where(jobs.c.tenant == "tenant-a", jobs.c.id == job_id)).first()
     return dict(row._mapping) if row is not None else None
+
+
+def label_points(engine, job_id: str) -> list[dict]:
+    """The trend's points beside the job's labels."""
+    with engine.connect() as connection:
+        return [dict(row._mapping) for row in connection.execute(
+            select(job_labels).where(job_labels.c.tenant == "tenant-a", job_labels.c.job_id == job_id))]
 
 
 def follow(engine, job_id: str, until: str, timeout: float = 90) -> list[str]:
@@ -80,7 +88,9 @@ def test_the_index_follows_every_state_of_a_job_and_answers_the_listing(stack, s
         final = wait_job(client, ok["id"])[-1]
         row = index_row(engine, ok["id"])
         stats = final["summary"]["directions"]["actual_to_reference"]
-        assert row["max_deviation"] == max(abs(stats["max"]), abs(stats["min"])) and row["rms"] == stats["rms"]
+        assert row["max_deviation"] == max(abs(stats["max"]), abs(stats["min"]))
+        assert [(p["max_deviation"], p["rms"], p["p90"]) for p in label_points(engine, ok["id"])] == [
+            (row["max_deviation"], stats["rms"], stats["p90"])]
 
         bad = submit(client, stored_meshes["fandisk.obj"], stored_meshes["corrupt.obj"], labels={"part": part})
         assert follow(engine, bad["id"], "failed")[-1] == "failed"
@@ -137,7 +147,7 @@ def test_deleted_and_rebuilt_the_index_lists_the_same_and_a_missing_row_is_repai
         assert listing(client, part) == before
 
         with engine.begin() as connection:  # one row lost behind the service's back
-            connection.execute(text("DELETE FROM jobs WHERE tenant = 'tenant-a' AND id = :id"), {"id": made[2]["id"]})
+            connection.execute(delete(jobs).where(jobs.c.tenant == "tenant-a", jobs.c.id == made[2]["id"]))
         assert [j["id"] for j in listing(client, part)] == [made[0]["id"], made[1]["id"], made[3]["id"]]
         wait_for(lambda: index_row(engine, made[2]["id"]), 75, "the watchdog to repair the row")  # every 30 s
         assert listing(client, part) == before

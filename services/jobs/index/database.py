@@ -10,6 +10,7 @@ lock on PostgreSQL) makes concurrent starts take turns.
 from __future__ import annotations
 
 import fcntl
+import json
 import logging
 from contextlib import contextmanager
 from pathlib import Path
@@ -38,14 +39,20 @@ def default_url(storage_url: str) -> str:
     return f"sqlite:///{Path('abstand-index.sqlite3').resolve()}"
 
 
+def dumps(value) -> str:
+    """The text a JSON column stores: compact and UTF-8 as it is, as the API answers JSON (Starlette's
+    ``JSONResponse``), so a listing can answer the stored text as it is and every row is smaller."""
+    return json.dumps(value, ensure_ascii=False, separators=(",", ":"))
+
+
 def connect(url: str) -> Engine:
     """An engine for ``url``; SQLite gets WAL (readers never wait for the writer) and a busy timeout
-    (the API and every worker process write the same file)."""
+    (the API and every worker process write the same file). JSON columns are written by :func:`dumps`."""
     if url.startswith("sqlite"):
         path = url.split("///", 1)[1] if "///" in url else ""
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"timeout": 30})
+        engine = create_engine(url, connect_args={"timeout": 30}, json_serializer=dumps)
 
         @event.listens_for(engine, "connect")
         def _pragmas(connection, record):
@@ -59,7 +66,7 @@ def connect(url: str) -> Engine:
             cursor.close()
 
         return engine
-    return create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=5)
+    return create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=5, json_serializer=dumps)
 
 
 @contextmanager

@@ -14,9 +14,11 @@ from typing import Any
 
 from sqlalchemy import (
     ColumnClause,
+    Float,
     and_,
     bindparam,
     case,
+    cast,
     delete,
     exists,
     func,
@@ -39,12 +41,17 @@ SLACK_MS = 60_000  # an id is made just before its job's created_at: time bounds
 CHUNK = 500  # rows per statement of a bulk write
 # the terminal states as SQL literals: a statement run with many parameter sets cannot expand a bound list
 ENDED: list[ColumnClause[str]] = [literal_column(f"'{state}'") for state in TERMINAL]
-POINT = ("created_ms", *SERIES)  # what a label row repeats of its job's: its point of a trend
+POINT = ("created_ms", *SERIES)  # what a label row holds beside the label: its job's point of a trend
 
 
 def _values(row: dict) -> dict:
     """The parameters of a job's row: every column (the not-null ones defaulted)."""
     return {name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
+
+
+def _point(row: dict) -> dict:
+    """The parameters of :meth:`Index.put`'s statement on PostgreSQL that only its labels take."""
+    return {f"point_{name}": row.get(name) for name in SERIES}
 
 
 def _labels(row: dict) -> list[dict]:
@@ -112,7 +119,7 @@ class Index:
             self.put_many([row])
             return
         with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.execute(self._one[row["state"] in TERMINAL], _values(row))
+            connection.execute(self._one[row["state"] in TERMINAL], {**_values(row), **_point(row)})
 
     @cached_property
     def _one(self) -> dict[bool, Any]:
@@ -123,11 +130,12 @@ class Index:
         statement, _, _ = self._upserts
         written = statement.values({name: bindparam(name, type_=jobs.c[name].type) for name in JOB_COLUMNS})
         written = written.returning(jobs.c.tenant, jobs.c.id, jobs.c.state, jobs.c.labels,
-                                    *(jobs.c[name] for name in POINT)).cte("written")
+                                    jobs.c.created_ms).cte("written")
         pairs = func.json_each_text(written.c.labels).table_valued("key", "value").alias("label")
         succeeded = written.c.state == "succeeded"
+        # the figures only the labels hold (revision 0006) are parameters of their own (:func:`_point`)
         source = (select(written.c.tenant, pairs.c.key, pairs.c.value, written.c.id, written.c.created_ms,
-                         *(case((succeeded, written.c[name])) for name in SERIES))
+                         *(case((succeeded, cast(bindparam(f"point_{name}"), Float))) for name in SERIES))
                   .select_from(written).join(pairs, true()))
         names = ["tenant", "key", "value", "job_id", *POINT]
         added = self.insert(job_labels).from_select(names, source)
@@ -151,9 +159,18 @@ class Index:
                     connection.execute(labelled, labels)
 
     def delete(self, tenant: str, job_id: str) -> None:
-        """Remove a job's row and labels (a submit answered as refused leaves no row)."""
+        """Remove a job's row and labels (a submit answered as refused, a job whose records expired).
+
+        Its labels are found by their keys, from the row's ``labels``: ``job_labels`` is keyed by label
+        first, so a search by job id alone would read every label of the tenant.
+        """
         with self.engine.begin() as connection:
-            connection.execute(delete(job_labels).where(job_labels.c.tenant == tenant, job_labels.c.job_id == job_id))
+            labels = connection.execute(select(jobs.c.labels).where(jobs.c.tenant == tenant, jobs.c.id == job_id)
+                                        ).scalar()
+            for key, value in (labels or {}).items():
+                connection.execute(delete(job_labels).where(job_labels.c.tenant == tenant, job_labels.c.key == key,
+                                                            job_labels.c.value == value,
+                                                            job_labels.c.job_id == job_id))
             connection.execute(delete(jobs).where(jobs.c.tenant == tenant, jobs.c.id == job_id))
             connection.execute(delete(webhooks).where(webhooks.c.tenant == tenant, webhooks.c.job_id == job_id))
 
@@ -271,9 +288,9 @@ class Index:
         with self.engine.connect() as connection:
             # the driver's tuples as they are (these columns need no conversion): SQLAlchemy's rows cost
             # more than the query (bench/README.md)
-            found = list(connection.execute(query).cursor.fetchall())
-        found.reverse()
-        return found
+            found = connection.execute(query).cursor.fetchall()
+        # the ids as the driver gives them are their 16 bytes (models.JobId): their hex digits
+        return [(bytes(row[0]).hex(), *row[1:]) for row in reversed(found)]
 
     def counts(self) -> dict[tuple[str, str], int]:
         """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
