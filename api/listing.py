@@ -8,11 +8,12 @@ derived: a queued or running job's progress and note come from the live state, a
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from typing import Literal, ParamSpec, TypeVar
 
 from fastapi import APIRouter, Depends, Query, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import Response
 from pydantic import BaseModel
 
 from services import jobs
@@ -89,6 +90,64 @@ def listed_jobs(request: Request, tenant: str, found: list[dict], states: list[s
     return out
 
 
+def dumps(value: object) -> str:
+    """JSON as ``JSONResponse`` renders it (and as the index stores it: ``database.dumps``)."""
+    return json.dumps(value, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
+# a succeeded job's progress as a listing shows it (complete)
+DONE = dumps(index_rows.listed({"state": "succeeded", "id": "", "labels": {}, "created_ms": None, "started_ms": None,
+                                "finished_ms": None, "attempts": None, "verdict": None, "error": None})["progress"])
+
+
+def listed_template() -> list[tuple[str, str, str | None]]:
+    """A listed job's fields in the model's order, each ``(name, '"name":', fixed JSON)``, the fixed JSON
+    None for the fields an index row fills (:func:`services.jobs.index.rows.listed`'s)."""
+    filled = set(index_rows.listed(dict.fromkeys(("id", "state", "labels", "created_ms", "started_ms", "finished_ms",
+                                                  "attempts", "verdict", "error"))))
+    return [(name, f"{dumps(name)}:", None if name in filled else dumps(value)) for name, value in empty_job().items()]
+
+
+def listed_text(row: tuple, template: list[tuple[str, str, str | None]]) -> str:
+    """An ended job's listing, the JSON text of :func:`listed_document`, from its
+    :meth:`~services.jobs.index.Index.listing` tuple: the stored JSON is answered as it is (compact,
+    as ``dumps`` renders it), nothing decoded; ``tests/service/test_index.py`` holds the bytes equal
+    to the model's."""
+    job_id, state, created, started, finished, attempts, labels, verdict, error = row
+    values = {"id": dumps(job_id), "state": dumps(state), "labels": labels,
+              "created_at": _iso(created), "started_at": _iso(started), "finished_at": _iso(finished),
+              "attempts": "null" if attempts is None else str(int(attempts)),
+              "progress": DONE if state == "succeeded" else "null",
+              "verdict": verdict or "null", "error": error or "null"}
+    return "{" + ",".join(key + (values[name] if fixed is None else fixed) for name, key, fixed in template) + "}"
+
+
+def _iso(ms: int | None) -> str:
+    return "null" if ms is None else f'"{index_rows.to_iso(ms)}"'
+
+
+def row_of(row: tuple) -> dict:
+    """The row :func:`services.jobs.index.rows.listed` reads, from a listing tuple (JSON decoded)."""
+    job_id, state, created, started, finished, attempts, labels, verdict, error = row
+    return {"id": job_id, "state": state, "created_ms": created, "started_ms": started, "finished_ms": finished,
+            "attempts": attempts, "labels": json.loads(labels),
+            **{name: None if text is None else json.loads(text) for name, text in (("verdict", verdict),
+                                                                                   ("error", error))}}
+
+
+def page_text(request: Request, tenant: str, found: list[tuple], next_cursor: str | None, states: list[str]) -> str:
+    """``JobList``'s JSON of a page of listing tuples: an ended job's made from its row's text, a job
+    not ended as its status shows it (:func:`listed_jobs`)."""
+    template = listed_template()
+    out = []
+    for row in found:
+        if row[1] in jobs.TERMINAL:
+            out.append(listed_text(row, template))
+        else:
+            out += [dumps(job) for job in listed_jobs(request, tenant, [row_of(row)], states)]
+    return '{"jobs":[' + ",".join(out) + '],"next_cursor":' + dumps(next_cursor) + "}"
+
+
 @router.get("/jobs", response_model=JobList, responses=ERRORS, summary="List your jobs, oldest first",
             description="Filter by label with `label.<key>=<value>` (e.g. `?label.part=4711`; several must all "
                         "match), by `state` (repeatable: any of them), by `verdict` (`pass` or `fail`: jobs with a "
@@ -102,15 +161,15 @@ def list_jobs(request: Request, tenant: str = Depends(tenant),
               created: CreatedWindow = Depends(created_window),  # noqa: B008
               limit: int = Query(50, ge=1, le=200),
               cursor: str | None = Query(None, pattern=JOB_ID.pattern, description="next_cursor of the page before."),
-              ) -> JSONResponse:
+              ) -> Response:
     # state, verdict, cursor and the times are checked by their declared types, as the schema says (422 if not)
     labels = label_filter(request)
     index = index_errors(lambda: get_runtime(request).index)
     found, next_cursor = index_errors(
-        index.list_jobs, tenant, labels=labels, states=state, verdict=VERDICTS.get(verdict),
+        index.listing, tenant, labels=labels, states=state, verdict=VERDICTS.get(verdict),
         created_after=created.after, created_before=created.before, cursor=cursor, limit=limit)
-    # already JobList's shape (the ended jobs' JSON made straight from their rows): answered as it is
-    return JSONResponse({"jobs": listed_jobs(request, tenant, found, state), "next_cursor": next_cursor})
+    # JobList's JSON as JSONResponse would answer it, made from the rows' text (listed_text)
+    return Response(page_text(request, tenant, found, next_cursor, state).encode(), media_type="application/json")
 
 
 def batch_jobs(request: Request, record: dict) -> dict[str, dict]:

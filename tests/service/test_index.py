@@ -218,7 +218,7 @@ def figured(tenant: str, n: int, seed: int) -> list[dict]:
     for row in synthetic(tenant, n, seed):
         figures = {name: rng.random() if row["state"] == "succeeded" and rng.random() < 0.9 else None
                    for name in rows.FIGURES + rows.BAND}
-        labels = dict(row["labels"], **({"note": rng.choice(['é "x"', "a\\b", "Ω 🙂", "", "\t"])}
+        labels = dict(row["labels"], **({"note": rng.choice(['é "x"', "a\\b", "Ω 🙂", "", "\\t", "tab\there\n", "\u2028</"])}
                                         if rng.random() < 0.5 else {}))
         out.append({**row, **figures, "max_deviation": row["max_deviation"], "labels": labels,
                     "error": {"type": "invalid-input", "detail": "ünreadable"} if row["state"] == "failed" else None,
@@ -388,3 +388,51 @@ def test_an_ended_jobs_listing_made_from_its_row_is_what_the_model_gives():
         made = listed_document(row, empty_job())
         assert made == by_model and list(made) == list(by_model), row["state"]
     assert ended[0]["verdict"]["worst_location"] == [1.0, 2.0, 3.0] and ended[1]["error"]["detail"] == "bad"
+
+
+def test_the_listing_answers_byte_for_byte_what_the_model_gives(url, tmp_path):
+    """``GET /v1/jobs`` in every state, with labels JSON escapes (quotes, backslashes, control characters,
+    accents, emoji), verdicts with odd floats and unicode, errors: every page's bytes are what
+    ``JSONResponse`` makes of the model's dump of each job (a job not ended: as the index shows it, the
+    live state having no record of it), in the order a plain filter gives."""
+    from fastapi.responses import JSONResponse
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+    from api.jobs import Job
+    from services.jobs.settings import Settings
+
+    made = figured("default", 160, 21)
+    for i, row in enumerate(made):
+        if row["verdict"] is not None:
+            row["verdict"] = dict(row["verdict"], worst_location=[1e-300, -0.0, 123456789.125 + i],
+                                  lower=-1e-7 * i, upper=0.1 + i / 3, note='ü "q" \\ 🙂\u0007')
+    open_index(url).put_many(made)
+    by_id = {row["id"]: row for row in made}
+    assert {row["state"] for row in made} == set(spec.STATES)
+    cases = [({}, {}), ({"label.part": "P-1"}, {"labels": {"part": "P-1"}}),
+             ({"state": ["queued", "running"]}, {"states": ("queued", "running")}),
+             ({"state": "failed", "limit": 7}, {"states": ("failed",)}), ({"verdict": "fail"}, {"verdict": False}),
+             ({"label.note": 'é "x"', "limit": 3}, {"labels": {"note": 'é "x"'}}),
+             ({"label.note": "tab\there\n"}, {"labels": {"note": "tab\there\n"}})]
+    settings = Settings(database_url=url, storage_url=(tmp_path / "store").as_uri(), broker_url="memory://",
+                        api_keys="")
+    with TestClient(create_app(settings)) as client:
+        for params, filters in cases:
+            seen, cursor = [], None
+            while True:
+                response = client.get("/v1/jobs", params={**params, **({"cursor": cursor} if cursor else {})})
+                assert response.status_code == 200 and response.headers["content-type"] == "application/json"
+                body = response.json()
+                ids = [job["id"] for job in body["jobs"]]
+                expected = {"jobs": [Job.model_validate(rows.listed(by_id[job_id])).model_copy(update={
+                    "summary": None, "artifacts": []}).model_dump(mode="json") for job_id in ids],
+                    "next_cursor": body["next_cursor"]}
+                assert response.content == JSONResponse(expected).body, params
+                seen += ids
+                cursor = body["next_cursor"]
+                if cursor is None:
+                    break
+            assert seen == oracle(made, "default", filters.get("labels"), filters.get("states", ()),
+                                  filters.get("verdict")), params
+            assert seen, params

@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import (
     ColumnClause,
     Float,
+    Text,
     and_,
     bindparam,
     case,
@@ -41,6 +42,9 @@ SLACK_MS = 60_000  # an id is made just before its job's created_at: time bounds
 CHUNK = 500  # rows per statement of a bulk write
 # the terminal states as SQL literals: a statement run with many parameter sets cannot expand a bound list
 ENDED: list[ColumnClause[str]] = [literal_column(f"'{state}'") for state in TERMINAL]
+# the columns of a listed job (Index.listing), in this order; the JSON ones as their stored text
+LISTED = ("id", "state", "created_ms", "started_ms", "finished_ms", "attempts", "labels", "verdict", "error")
+JSON_TEXT = ("labels", "verdict", "error")
 POINT = ("created_ms", *SERIES)  # what a label row holds beside the label: its job's point of a trend
 
 
@@ -253,6 +257,22 @@ class Index:
         more = len(rows) > limit
         rows = rows[:limit]
         return rows, rows[-1]["id"] if more else None
+
+    def listing(self, tenant: str, *, labels: dict[str, str] | None = None, states: Sequence[str] = (),
+                verdict: bool | None = None, created_after: str | None = None, created_before: str | None = None,
+                cursor: str | None = None, limit: int = 50) -> tuple[list[tuple], str | None]:
+        """:meth:`list_jobs`' page as the driver's tuples of the :data:`LISTED` columns, what
+        ``GET /v1/jobs`` shows: the id as its hex digits, the JSON columns as the text stored (compact,
+        ``database.dumps``), not decoded; and the cursor of the next page."""
+        query = self._filtered(tenant, labels or {}, states, verdict, created_after, created_before, cursor)
+        query = query.with_only_columns(*(cast(jobs.c[name], Text) if name in JSON_TEXT else jobs.c[name]
+                                          for name in LISTED))
+        with self.engine.connect() as connection:
+            # the driver's tuples as they are: SQLAlchemy's rows and their JSON decoding cost more than
+            # the query (bench/README.md)
+            found = connection.execute(query.limit(limit + 1)).cursor.fetchall()
+        page = [(bytes(row[0]).hex(), *row[1:]) for row in found[:limit]]
+        return page, page[-1][0] if len(found) > limit else None
 
     def trend(self, tenant: str, figure: str, *, labels: dict[str, str] | None = None,
               created_after: str | None = None, created_before: str | None = None, until_id: str | None = None,
