@@ -100,30 +100,36 @@ DONE = dumps(index_rows.listed({"state": "succeeded", "id": "", "labels": {}, "c
                                 "finished_ms": None, "attempts": None, "verdict": None, "error": None})["progress"])
 
 
-def listed_template() -> list[tuple[str, str, str | None]]:
-    """A listed job's fields in the model's order, each ``(name, '"name":', fixed JSON)``, the fixed JSON
-    None for the fields an index row fills (:func:`services.jobs.index.rows.listed`'s)."""
+def listed_template() -> str:
+    """A listed job's JSON as a ``%`` format: the model's fields in its order, the fixed JSON of those an
+    index row does not fill, ``%(name)s`` for those it does (:func:`services.jobs.index.rows.listed`'s)."""
     filled = set(index_rows.listed(dict.fromkeys(("id", "state", "labels", "created_ms", "started_ms", "finished_ms",
                                                   "attempts", "verdict", "error"))))
-    return [(name, f"{dumps(name)}:", None if name in filled else dumps(value)) for name, value in empty_job().items()]
+    return "{" + ",".join(f"{dumps(name)}:" + (f"%({name})s" if name in filled else dumps(value).replace("%", "%%"))
+                          for name, value in empty_job().items()) + "}"
 
 
-def listed_text(row: tuple, template: list[tuple[str, str, str | None]]) -> str:
-    """An ended job's listing, the JSON text of :func:`listed_document`, from its
-    :meth:`~services.jobs.index.Index.listing` tuple: the stored JSON is answered as it is (compact,
-    as ``dumps`` renders it), nothing decoded; ``tests/service/test_index.py`` holds the bytes equal
-    to the model's."""
-    job_id, state, created, started, finished, attempts, labels, verdict, error = row
-    values = {"id": dumps(job_id), "state": dumps(state), "labels": labels,
-              "created_at": _iso(created), "started_at": _iso(started), "finished_at": _iso(finished),
-              "attempts": "null" if attempts is None else str(int(attempts)),
-              "progress": DONE if state == "succeeded" else "null",
-              "verdict": verdict or "null", "error": error or "null"}
-    return "{" + ",".join(key + (values[name] if fixed is None else fixed) for name, key, fixed in template) + "}"
+def listed_texts(found: list[tuple], template: str) -> list[str]:
+    """Ended jobs' listings, the JSON text of :func:`listed_document`, from their
+    :meth:`~services.jobs.index.Index.listing` tuples: the stored JSON is answered as it is (compact, as
+    ``dumps`` renders it), nothing decoded, the times formatted all at once; ``tests/service/test_index.py``
+    holds the bytes equal to the model's."""
+    times = iter(index_rows.iso_times([ms for row in found for ms in row[2:5]]))
+    out = []
+    for job_id, state, _, _, _, attempts, labels, verdict, error in found:
+        created, started, finished = ("null" if at is None else f'"{at}"' for at in (next(times), next(times),
+                                                                                     next(times)))
+        out.append(template % {
+            "id": f'"{job_id}"', "state": STATE_TEXT.get(state) or dumps(state), "labels": labels,
+            "created_at": created, "started_at": started, "finished_at": finished,
+            "attempts": "null" if attempts is None else int(attempts),
+            "progress": DONE if state == "succeeded" else "null", "verdict": verdict or "null",
+            "error": error or "null"})
+    return out
 
 
-def _iso(ms: int | None) -> str:
-    return "null" if ms is None else f'"{index_rows.to_iso(ms)}"'
+LISTED_TEMPLATE = listed_template()  # made once: the model's fields do not change while the process runs
+STATE_TEXT = {state: dumps(state) for state in jobs.STATES}
 
 
 def row_of(row: tuple) -> dict:
@@ -138,11 +144,12 @@ def row_of(row: tuple) -> dict:
 def page_text(request: Request, tenant: str, found: list[tuple], next_cursor: str | None, states: list[str]) -> str:
     """``JobList``'s JSON of a page of listing tuples: an ended job's made from its row's text, a job
     not ended as its status shows it (:func:`listed_jobs`)."""
-    template = listed_template()
+    ended = [row for row in found if row[1] in jobs.TERMINAL]
+    texts = dict(zip((row[0] for row in ended), listed_texts(ended, LISTED_TEMPLATE), strict=True))
     out = []
     for row in found:
-        if row[1] in jobs.TERMINAL:
-            out.append(listed_text(row, template))
+        if row[0] in texts:
+            out.append(texts[row[0]])
         else:
             out += [dumps(job) for job in listed_jobs(request, tenant, [row_of(row)], states)]
     return '{"jobs":[' + ",".join(out) + '],"next_cursor":' + dumps(next_cursor) + "}"

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.jobs.index.rows import iso_times
+
 WINDOW = 1000  # points an alarm's chart holds: the chart GET /v1/trends draws by default
 D2 = 1.128  # E[range of 2 normal values] / sigma: the moving range's bias constant for n = 2
 # metric name (the route's contract) -> column of the results index
@@ -180,11 +182,10 @@ def document(label: dict[str, str], metric: str, found: list[tuple]) -> dict:
         band = tolerance_of(metric, row[3], row[4], row[5])
         if band is not None:
             break
-    # the ISO times of services.jobs.now (UTC, milliseconds) for every point at once
-    times = np.datetime_as_string(np.array([row[1] for row in found], dtype="datetime64[ms]"), unit="ms")
+    times = iso_times([row[1] for row in found])  # the ISO times of services.jobs.now, all at once
     return {"label": dict(label), "metric": metric,
-            "points": [{"job_id": row[0], "time": f"{at}+00:00", "value": float(row[2]), "violations": rules}
-                       for row, at, rules in zip(found, times.tolist(), drawn.violations, strict=True)],
+            "points": [{"job_id": row[0], "time": at, "value": float(row[2]), "violations": rules}
+                       for row, at, rules in zip(found, times, drawn.violations, strict=True)],
             "centre": drawn.centre, "sigma": drawn.sigma,
             "limits": None if drawn.sigma is None else {"lower": drawn.lower, "upper": drawn.upper},
             "cpk": cpk(metric, drawn.centre, drawn.sigma, band), "tolerance": band, "count": len(found)}

@@ -436,3 +436,11 @@ def test_the_listing_answers_byte_for_byte_what_the_model_gives(url, tmp_path):
             assert seen == oracle(made, "default", filters.get("labels"), filters.get("states", ()),
                                   filters.get("verdict")), params
             assert seen, params
+
+
+def test_times_formatted_at_once_are_those_of_to_iso():
+    rng = random.Random(5)
+    values = [0, -1, 1, 999, -86_400_001, 253_402_300_799_999, rows.to_ms(spec.now()), None,
+              *(rng.randrange(-10**12, 10**13) for _ in range(2000)), None]
+    assert rows.iso_times(values) == [None if ms is None else rows.to_iso(ms) for ms in values]
+    assert rows.iso_times([]) == []

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta, timezone
 
+import numpy as np
+
 from services.jobs.batches import max_deviation
 from services.jobs.kinds import BIT, KINDS, artifact_kind
 
@@ -31,6 +33,14 @@ def to_ms(iso: str | datetime | None) -> int | None:
 def to_iso(ms: int | None) -> str | None:
     """The ISO string the service writes (``services.jobs.now``: UTC, milliseconds) for ``ms``."""
     return None if ms is None else (EPOCH + ms * MS).isoformat(timespec="milliseconds")
+
+
+def iso_times(ms: list[int | None]) -> list[str | None]:
+    """:func:`to_iso` of each of ``ms``, all at once (numpy's formatting of milliseconds, the same text)."""
+    if not ms:
+        return []
+    text = np.datetime_as_string(np.array([0 if at is None else at for at in ms], dtype="datetime64[ms]"), unit="ms")
+    return [None if at is None else f"{formatted}+00:00" for at, formatted in zip(ms, text.tolist(), strict=True)]
 
 
 def figures(summary: dict | None) -> dict[str, float | None]:
