@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import (
     ColumnClause,
     Float,
+    Integer,
     Text,
     and_,
     bindparam,
@@ -40,6 +41,7 @@ JOB_COLUMNS = [c.name for c in jobs.columns]
 DEFAULTS = {"purged": 0}  # a row given without them (the columns are not null)
 SLACK_MS = 60_000  # an id is made just before its job's created_at: time bounds widen the id range by this
 CHUNK = 500  # rows per statement of a bulk write
+PAGE_SHAPES = 64  # page statements an index keeps (Index._page): the shapes of filter a service sees
 # the terminal states as SQL literals: a statement run with many parameter sets cannot expand a bound list
 ENDED: list[ColumnClause[str]] = [literal_column(f"'{state}'") for state in TERMINAL]
 # the columns of a listed job (Index.listing), in this order; the JSON ones as their stored text
@@ -78,6 +80,41 @@ def _insert(dialect: str) -> Callable[..., Any]:
     return sqlite_insert
 
 
+def _page_statement(columns: str, labels: int, states: int, verdict: bool | None, after: bool, before: bool,
+                    cursor: bool):
+    """A page's statement for one shape of the filter (:meth:`Index._page`), its values as parameters:
+    ``tenant``, ``key_<i>`` and ``value_<i>`` for each label, ``states``, ``cursor``, ``after`` and
+    ``after_id``, ``before`` and ``before_id`` (their id bounds), ``limit``."""
+    tenant = bindparam("tenant", type_=jobs.c.tenant.type)
+    chosen = (jobs,) if columns == "rows" else (cast(jobs.c[name], Text) if name in JSON_TEXT else jobs.c[name]
+                                                for name in LISTED)
+    if labels:  # the first label's jobs are one range of the labels' key, in id order
+        order = job_labels.c.job_id
+        query = (select(*chosen).select_from(job_labels.join(jobs, and_(
+            jobs.c.tenant == job_labels.c.tenant, jobs.c.id == job_labels.c.job_id)))
+            .where(job_labels.c.tenant == tenant, job_labels.c.key == bindparam("key_0"),
+                   job_labels.c.value == bindparam("value_0")))
+    else:
+        order = jobs.c.id
+        query = select(*chosen).where(jobs.c.tenant == tenant)
+    for i in range(1, labels):
+        other = job_labels.alias()
+        query = query.where(exists().where(other.c.tenant == tenant, other.c.job_id == jobs.c.id,
+                                           other.c.key == bindparam(f"key_{i}"),
+                                           other.c.value == bindparam(f"value_{i}")))
+    if cursor:
+        query = query.where(order > bindparam("cursor"))
+    if after:
+        query = query.where(order >= bindparam("after_id"), jobs.c.created_ms >= bindparam("after"))
+    if before:
+        query = query.where(order < bindparam("before_id"), jobs.c.created_ms < bindparam("before"))
+    if states:
+        query = query.where(jobs.c.state.in_(bindparam("states", expanding=True)))
+    if verdict is not None:
+        query = query.where(jobs.c.passed.is_(verdict))
+    return query.order_by(order).limit(bindparam("limit", type_=Integer))
+
+
 class Index:
     """The jobs, labels, batches and webhook outcomes of every tenant, in one database.
 
@@ -90,6 +127,7 @@ class Index:
     def __init__(self, engine: Engine):
         self.engine = engine
         self.insert = _insert(engine.dialect.name)
+        self._pages: dict[tuple, Any] = {}  # the statements of pages by the filter's shape (_page)
 
     @cached_property
     def _upserts(self):
@@ -251,9 +289,10 @@ class Index:
         created_after, created_before : str, optional
             ISO 8601 times: after inclusive, before exclusive.
         """
-        query = self._filtered(tenant, labels or {}, states, verdict, created_after, created_before, cursor)
+        query, params = self._page("rows", tenant, labels or {}, states, verdict, created_after, created_before,
+                                   cursor, limit)
         with self.engine.connect() as connection:
-            rows = [dict(row._mapping) for row in connection.execute(query.limit(limit + 1))]
+            rows = [dict(row._mapping) for row in connection.execute(query, params)]
         more = len(rows) > limit
         rows = rows[:limit]
         return rows, rows[-1]["id"] if more else None
@@ -264,13 +303,12 @@ class Index:
         """:meth:`list_jobs`' page as the driver's tuples of the :data:`LISTED` columns, what
         ``GET /v1/jobs`` shows: the id as its hex digits, the JSON columns as the text stored (compact,
         ``database.dumps``), not decoded; and the cursor of the next page."""
-        query = self._filtered(tenant, labels or {}, states, verdict, created_after, created_before, cursor)
-        query = query.with_only_columns(*(cast(jobs.c[name], Text) if name in JSON_TEXT else jobs.c[name]
-                                          for name in LISTED))
+        query, params = self._page("listed", tenant, labels or {}, states, verdict, created_after, created_before,
+                                   cursor, limit)
         with self.engine.connect() as connection:
             # the driver's tuples as they are: SQLAlchemy's rows and their JSON decoding cost more than
             # the query (bench/README.md)
-            found = connection.execute(query.limit(limit + 1)).cursor.fetchall()
+            found = connection.execute(query, params).cursor.fetchall()
         page = [(bytes(row[0]).hex(), *row[1:]) for row in found[:limit]]
         return page, page[-1][0] if len(found) > limit else None
 
@@ -325,36 +363,34 @@ class Index:
         with self.engine.connect() as connection:
             return {(tenant, state): n for tenant, state, n in connection.execute(query)}
 
-    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor):
+    def _page(self, columns: str, tenant: str, labels: dict[str, str], states: Sequence[str], verdict: bool | None,
+              created_after: str | None, created_before: str | None, cursor: str | None, limit: int):
+        """The statement of a page of :meth:`list_jobs` (``columns="rows"``: every column) or :meth:`listing`
+        (``"listed"``) and its parameters (``limit + 1`` rows: one more says there is a next page).
+
+        The statement has the values as parameters and is made once per shape of the filter (which
+        filters, how many labels and states; up to :data:`PAGE_SHAPES` of them kept): making and
+        compiling it cost a listing more than running it.
+        """
         unknown = set(states) - set(STATES)
         if unknown:
             raise ValueError(f"state: unknown state {sorted(unknown)[0]!r}")
         after, before = to_ms(created_after), to_ms(created_before)
         items = list(labels.items())
-        if items:  # the first label's jobs are one range of the labels' key, in id order
-            key, value = items[0]
-            order = job_labels.c.job_id
-            query = (select(jobs).select_from(job_labels.join(jobs, and_(
-                jobs.c.tenant == job_labels.c.tenant, jobs.c.id == job_labels.c.job_id)))
-                .where(job_labels.c.tenant == tenant, job_labels.c.key == key, job_labels.c.value == value))
-        else:
-            order = jobs.c.id
-            query = select(jobs).where(jobs.c.tenant == tenant)
-        for key, value in items[1:]:
-            other = job_labels.alias()
-            query = query.where(exists().where(other.c.tenant == tenant, other.c.job_id == jobs.c.id,
-                                               other.c.key == key, other.c.value == value))
-        if cursor:
-            query = query.where(order > cursor)
+        shape = (columns, len(items), len(states), verdict, after is not None, before is not None, bool(cursor))
+        statement = self._pages.get(shape)
+        if statement is None:
+            statement = _page_statement(*shape)
+            if len(self._pages) < PAGE_SHAPES:
+                self._pages[shape] = statement
+        params: dict[str, Any] = {"tenant": tenant, "limit": limit + 1, "cursor": cursor, "states": list(states)}
+        for i, (key, value) in enumerate(items):
+            params.update({f"key_{i}": key, f"value_{i}": value})
         if after is not None:
-            query = query.where(order >= id_floor((after - SLACK_MS) / 1000), jobs.c.created_ms >= after)
+            params.update(after=after, after_id=id_floor((after - SLACK_MS) / 1000))
         if before is not None:
-            query = query.where(order < id_floor((before + SLACK_MS) / 1000), jobs.c.created_ms < before)
-        if states:
-            query = query.where(jobs.c.state.in_(list(states)))
-        if verdict is not None:
-            query = query.where(jobs.c.passed.is_(verdict))
-        return query.order_by(order)
+            params.update(before=before, before_id=id_floor((before + SLACK_MS) / 1000))
+        return statement, params
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
         """``(tenant, id)`` of up to ``limit`` ended jobs, oldest end first, with a kind whose lifetime
