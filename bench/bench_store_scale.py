@@ -13,6 +13,7 @@ until every job has ended, then measures through HTTP, as the issue's table did:
 - ``GET /v1/jobs`` first page (50 jobs): median and largest of ``--repeats * 10`` requests;
 - ``GET /v1/jobs?label.part=P-3`` every page (50 a page): its matches and the seconds for all of them;
 - every job, paged (50 a page): jobs, pages and seconds;
+- ``GET /healthz`` beside them (median): what the client, uvicorn and the machine's load cost alone;
 
 each paging ``--repeats`` times (median), with the load average beside, and the jobs' rate
 (submitted and ended per second of the run). The store is kept: a later run with a larger ``--jobs``
@@ -166,11 +167,17 @@ def measure(client: httpx.Client, repeats: int) -> dict:
         response = client.get("/v1/jobs")
         first.append(time.perf_counter() - clock)
         response.raise_for_status()
+    harness = []  # a route that does nothing: what the client, uvicorn and the machine's load cost alone
+    for _ in range(repeats * 10):
+        clock = time.perf_counter()
+        client.get("/healthz").raise_for_status()
+        harness.append(time.perf_counter() - clock)
     label = [all_pages(client, {"label.part": "P-3"}) for _ in range(repeats)]
     loads.append(loadavg())
     paged = [all_pages(client, {}) for _ in range(repeats)]
     loads.append(loadavg())
     return {"first_page_ms": round(statistics.median(first) * 1000, 1), "first_page_max_ms": round(max(first) * 1000, 1),
+            "healthz_ms": round(statistics.median(harness) * 1000, 1),
             "label_matches": label[0][0], "label_s": round(statistics.median(s for _, _, s in label), 3),
             "paged_jobs": paged[0][0], "paged_pages": paged[0][1],
             "paged_s": round(statistics.median(s for _, _, s in paged), 2), "load": loads}
@@ -229,11 +236,12 @@ def main() -> None:
                   "children": args.children, "rate": rate, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     print(json.dumps(result), flush=True)
     print("\n| jobs in the store | `GET /v1/jobs` first page | `?label.part=P-3` all matches | all jobs, paged | "
-          "store (index) | load |")
-    print("| ---: | ---: | ---: | ---: | ---: | --- |")
+          "`GET /healthz` | store (index) | load |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     print(f"| {result['jobs']:,} | {result['first_page_ms']} ms (max {result['first_page_max_ms']}) | "
           f"{result['label_matches']:,} matches in {result['label_s']} s | "
           f"{result['paged_jobs']:,} in {result['paged_s']} s ({result['paged_pages']:,} pages) | "
+          f"{result['healthz_ms']} ms | "
           f"{total / 1e6:,.1f} MB ({index / 1e6:,.1f}) | {' / '.join(result['load'])} |")
     if args.json:
         previous = json.loads(args.json.read_text()) if args.json.exists() else []
