@@ -444,3 +444,20 @@ def test_times_formatted_at_once_are_those_of_to_iso():
               *(rng.randrange(-10**12, 10**13) for _ in range(2000)), None]
     assert rows.iso_times(values) == [None if ms is None else rows.to_iso(ms) for ms in values]
     assert rows.iso_times([]) == []
+
+
+def test_time_bounds_before_1970_are_below_every_id(url):
+    """A ``created_before``/``created_after`` before the epoch (schemathesis sent year 432) bounds ids
+    below every id: nothing before it, everything after it; never an error."""
+    index = open_index(url)
+    made = synthetic("t", 30, 9)
+    index.put_many(made)
+    everyone = sorted(row["id"] for row in made)
+    for early in ("0432-09-18T04:46:30Z", "0032-02-13T10:06:04.129057+05:52", "1969-12-31T23:59:59.999Z"):
+        assert index.list_jobs("t", created_before=early) == ([], None)
+        assert index.listing("t", created_before=early, labels={"part": "P-1"}) == ([], None)
+        assert all_pages(index, "t", 7, created_after=early) == everyone
+        assert [row[0] for row in index.listing("t", created_after=early, limit=100)[0]] == everyone
+        assert index.trend("t", "max_deviation", labels={"part": "P-1"}, created_before=early) == []
+        assert len(index.trend("t", "max_deviation", labels={"part": "P-1"}, created_after=early)) == sum(
+            1 for row in made if row["labels"]["part"] == "P-1" and row["state"] == "succeeded")

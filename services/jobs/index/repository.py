@@ -50,6 +50,12 @@ JSON_TEXT = ("labels", "verdict", "error")
 POINT = ("created_ms", *SERIES)  # what a label row holds beside the label: its job's point of a trend
 
 
+def id_bound(ms: int) -> str:
+    """The smallest job id made at ``ms`` (epoch milliseconds); for a time before 1970 the smallest id
+    there is (ids count milliseconds from 1970: such a bound is below every id, as its text was)."""
+    return id_floor(max(ms, 0) / 1000)
+
+
 def _values(row: dict) -> dict:
     """The parameters of a job's row: every column (the not-null ones defaulted)."""
     return {name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
@@ -337,9 +343,9 @@ class Index:
                                                other.c.job_id == series.c.job_id))
         after, before = to_ms(created_after), to_ms(created_before)
         if after is not None:
-            query = query.where(series.c.job_id >= id_floor((after - SLACK_MS) / 1000), series.c.created_ms >= after)
+            query = query.where(series.c.job_id >= id_bound(after - SLACK_MS), series.c.created_ms >= after)
         if before is not None:
-            query = query.where(series.c.job_id < id_floor((before + SLACK_MS) / 1000), series.c.created_ms < before)
+            query = query.where(series.c.job_id < id_bound(before + SLACK_MS), series.c.created_ms < before)
         if until_id is not None:
             query = query.where(series.c.job_id <= until_id)
         query = query.order_by(series.c.job_id.desc()).limit(limit)
@@ -387,9 +393,9 @@ class Index:
         for i, (key, value) in enumerate(items):
             params.update({f"key_{i}": key, f"value_{i}": value})
         if after is not None:
-            params.update(after=after, after_id=id_floor((after - SLACK_MS) / 1000))
+            params.update(after=after, after_id=id_bound(after - SLACK_MS))
         if before is not None:
-            params.update(before=before, before_id=id_floor((before + SLACK_MS) / 1000))
+            params.update(before=before, before_id=id_bound(before + SLACK_MS))
         return statement, params
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
