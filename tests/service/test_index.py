@@ -187,7 +187,7 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
             connection.execute(text("UPDATE jobs SET max_deviation = :m, tolerance_upper = 0.5 WHERE id = :id"),
                                {"m": row["max_deviation"], "id": row["id"]})
     database.upgrade(engine)
-    assert database.current_revision(engine) == database.head_revision() == "0005"
+    assert database.current_revision(engine) == database.head_revision() == "0006"
     assert set(inspect(engine).get_table_names()) >= {"jobs", "job_labels", "batches", "webhooks", "index_state"}
     with engine.connect() as connection:  # the migrations make exactly the tables the code expects
         assert compare_metadata(MigrationContext.configure(connection), metadata) == []
@@ -208,6 +208,98 @@ def test_migrations_upgrade_an_empty_and_a_populated_database_and_match_the_mode
     with engine.connect() as connection:
         assert connection.execute(text("SELECT count(*) FROM job_labels")).scalar() == 100
         assert connection.execute(text("SELECT count(*) FROM jobs")).scalar() == 50
+
+
+def figured(tenant: str, n: int, seed: int) -> list[dict]:
+    """:func:`synthetic` rows with every figure of a trend's point and the band, and labels that JSON
+    escapes (quotes, backslashes, accents, emoji) or that are empty."""
+    rng = random.Random(seed)
+    out = []
+    for row in synthetic(tenant, n, seed):
+        figures = {name: rng.random() if row["state"] == "succeeded" and rng.random() < 0.9 else None
+                   for name in rows.FIGURES + rows.BAND}
+        labels = dict(row["labels"], **({"note": rng.choice(['é "x"', "a\\b", "Ω 🙂", "", "\\t", "tab\there\n", "\u2028</"])}
+                                        if rng.random() < 0.5 else {}))
+        out.append({**row, **figures, "max_deviation": row["max_deviation"], "labels": labels,
+                    "error": {"type": "invalid-input", "detail": "ünreadable"} if row["state"] == "failed" else None,
+                    "samples_bytes": rng.randrange(10**9), "records_bytes": rng.randrange(10**5),
+                    "finished_ms": row["created_ms"] + 5000 if row["state"] in spec.TERMINAL else None})
+    return out
+
+
+def insert_at_0005(engine, made: list[dict]) -> None:
+    """``made`` written as the index of revision 0005 held it: ids as text, every figure in ``jobs`` too,
+    JSON as SQLAlchemy's default serializer wrote it (spaces, non-ASCII escaped)."""
+    columns = ["tenant", "id", "state", "created_ms", "started_ms", "finished_ms", "attempts", "labels", "passed",
+               "verdict", "error", *rows.FIGURES, *rows.BAND, "purged", "samples_bytes", "exports_bytes",
+               "records_bytes"]
+    point = ["created_ms", *rows.FIGURES, *rows.BAND]
+    with engine.begin() as connection:
+        for row in made:
+            values = {name: row.get(name) for name in columns}
+            values.update({name: json.dumps(row[name]) for name in ("labels", "verdict", "error")}, purged=0)
+            connection.execute(text(f"INSERT INTO jobs ({', '.join(columns)}) "
+                                    f"VALUES ({', '.join(':' + name for name in columns)})"), values)
+            for key, value in row["labels"].items():
+                label = {"tenant": row["tenant"], "key": key, "value": value, "job_id": row["id"],
+                         **{name: row[name] if name == "created_ms" or row["state"] == "succeeded" else None
+                            for name in point}}
+                connection.execute(text(f"INSERT INTO job_labels ({', '.join(label)}) "
+                                        f"VALUES ({', '.join(':' + name for name in label)})"), label)
+
+
+def everything(index, made: list[dict]) -> dict:
+    """What the index answers about ``made``: every page of every filter, every trend, counts, bytes, and
+    the JSON text it stores."""
+    out: dict = {"counts": index.counts(), "bytes": index.stored_bytes()}
+    for tenant in sorted({row["tenant"] for row in made}):
+        labels = sorted({(k, v) for row in made if row["tenant"] == tenant for k, v in row["labels"].items()})
+        out[tenant, "all"] = [index.list_jobs(tenant, limit=500)[0], all_pages(index, tenant, 9)]
+        out[tenant, "failed"] = all_pages(index, tenant, 4, states=["failed"], verdict=None)
+        for key, value in labels:
+            out[tenant, key, value] = all_pages(index, tenant, 6, labels={key: value})
+            for figure in rows.FIGURES:
+                out[tenant, key, value, figure] = index.trend(tenant, figure, labels={key: value})
+    with index.engine.connect() as connection:
+        out["json"] = sorted((tuple(row) for row in connection.execute(text(
+            "SELECT CAST(labels AS TEXT), CAST(verdict AS TEXT), CAST(error AS TEXT) FROM jobs"))), key=repr)
+    return out
+
+
+def test_revision_0006_keeps_every_answer_of_a_populated_index_and_goes_back(url, tmp_path, request):
+    """A 0005 index upgraded to 0006 answers exactly as an index the code writes at 0006 (listings,
+    filters, pages, trends, counts, the JSON text), and back to 0005 and up again it still does."""
+    made = figured("t-1", 150, 11) + figured("t-2", 60, 12)
+    fresh = open_index(f"sqlite:///{tmp_path / 'fresh.sqlite3'}" if url.startswith("sqlite")
+                       else request.getfixturevalue("postgres").new_database())
+    engine = database.connect(url)
+    database.upgrade(engine, "0005")
+    insert_at_0005(engine, made)
+    database.upgrade(engine)
+    assert database.current_revision(engine) == "0006"
+    migrated = everything(open_index(url), made)
+    fresh.put_many(made)
+    expected = everything(fresh, made)
+    assert migrated == expected
+    stored = [value for values in migrated["json"] for value in values if value is not None]
+    assert all(value == database.dumps(json.loads(value)) for value in stored)  # compact, UTF-8 as it is
+    assert any("é" in value for value in stored) and not any("\\u00e9" in value for value in stored)
+    with engine.connect() as connection:
+        columns = {column["name"] for column in inspect(connection).get_columns("jobs")}
+    assert columns.isdisjoint({"mean", "rms", "p90", "share_in_tolerance", "tolerance_lower", "tolerance_upper",
+                               "min_share"}) and "max_deviation" in columns
+    database.upgrade(engine, "0006")  # current: nothing to do
+    from alembic import command
+
+    config = database.alembic_config()
+    with engine.begin() as connection:
+        config.attributes["connection"] = connection
+        command.downgrade(config, "0005")
+    with engine.connect() as connection:
+        ids = {job_id for (job_id,) in connection.execute(text("SELECT id FROM jobs"))}
+    assert ids == {row["id"] for row in made}  # text again
+    database.upgrade(engine)
+    assert everything(open_index(url), made) == expected
 
 
 def store_with_jobs(root) -> tuple[FileStorage, list[dict]]:
@@ -296,3 +388,76 @@ def test_an_ended_jobs_listing_made_from_its_row_is_what_the_model_gives():
         made = listed_document(row, empty_job())
         assert made == by_model and list(made) == list(by_model), row["state"]
     assert ended[0]["verdict"]["worst_location"] == [1.0, 2.0, 3.0] and ended[1]["error"]["detail"] == "bad"
+
+
+def test_the_listing_answers_byte_for_byte_what_the_model_gives(url, tmp_path):
+    """``GET /v1/jobs`` in every state, with labels JSON escapes (quotes, backslashes, control characters,
+    accents, emoji), verdicts with odd floats and unicode, errors: every page's bytes are what
+    ``JSONResponse`` makes of the model's dump of each job (a job not ended: as the index shows it, the
+    live state having no record of it), in the order a plain filter gives."""
+    from fastapi.responses import JSONResponse
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+    from api.jobs import Job
+    from services.jobs.settings import Settings
+
+    made = figured("default", 160, 21)
+    for i, row in enumerate(made):
+        if row["verdict"] is not None:
+            row["verdict"] = dict(row["verdict"], worst_location=[1e-300, -0.0, 123456789.125 + i],
+                                  lower=-1e-7 * i, upper=0.1 + i / 3, note='ü "q" \\ 🙂\u0007')
+    open_index(url).put_many(made)
+    by_id = {row["id"]: row for row in made}
+    assert {row["state"] for row in made} == set(spec.STATES)
+    cases = [({}, {}), ({"label.part": "P-1"}, {"labels": {"part": "P-1"}}),
+             ({"state": ["queued", "running"]}, {"states": ("queued", "running")}),
+             ({"state": "failed", "limit": 7}, {"states": ("failed",)}), ({"verdict": "fail"}, {"verdict": False}),
+             ({"label.note": 'é "x"', "limit": 3}, {"labels": {"note": 'é "x"'}}),
+             ({"label.note": "tab\there\n"}, {"labels": {"note": "tab\there\n"}})]
+    settings = Settings(database_url=url, storage_url=(tmp_path / "store").as_uri(), broker_url="memory://",
+                        api_keys="")
+    with TestClient(create_app(settings)) as client:
+        for params, filters in cases:
+            seen, cursor = [], None
+            while True:
+                response = client.get("/v1/jobs", params={**params, **({"cursor": cursor} if cursor else {})})
+                assert response.status_code == 200 and response.headers["content-type"] == "application/json"
+                body = response.json()
+                ids = [job["id"] for job in body["jobs"]]
+                expected = {"jobs": [Job.model_validate(rows.listed(by_id[job_id])).model_copy(update={
+                    "summary": None, "artifacts": []}).model_dump(mode="json") for job_id in ids],
+                    "next_cursor": body["next_cursor"]}
+                assert response.content == JSONResponse(expected).body, params
+                seen += ids
+                cursor = body["next_cursor"]
+                if cursor is None:
+                    break
+            assert seen == oracle(made, "default", filters.get("labels"), filters.get("states", ()),
+                                  filters.get("verdict")), params
+            assert seen, params
+
+
+def test_times_formatted_at_once_are_those_of_to_iso():
+    rng = random.Random(5)
+    values = [0, -1, 1, 999, -86_400_001, 253_402_300_799_999, rows.to_ms(spec.now()), None,
+              *(rng.randrange(-10**12, 10**13) for _ in range(2000)), None]
+    assert rows.iso_times(values) == [None if ms is None else rows.to_iso(ms) for ms in values]
+    assert rows.iso_times([]) == []
+
+
+def test_time_bounds_before_1970_are_below_every_id(url):
+    """A ``created_before``/``created_after`` before the epoch (schemathesis sent year 432) bounds ids
+    below every id: nothing before it, everything after it; never an error."""
+    index = open_index(url)
+    made = synthetic("t", 30, 9)
+    index.put_many(made)
+    everyone = sorted(row["id"] for row in made)
+    for early in ("0432-09-18T04:46:30Z", "0032-02-13T10:06:04.129057+05:52", "1969-12-31T23:59:59.999Z"):
+        assert index.list_jobs("t", created_before=early) == ([], None)
+        assert index.listing("t", created_before=early, labels={"part": "P-1"}) == ([], None)
+        assert all_pages(index, "t", 7, created_after=early) == everyone
+        assert [row[0] for row in index.listing("t", created_after=early, limit=100)[0]] == everyone
+        assert index.trend("t", "max_deviation", labels={"part": "P-1"}, created_before=early) == []
+        assert len(index.trend("t", "max_deviation", labels={"part": "P-1"}, created_after=early)) == sum(
+            1 for row in made if row["labels"]["part"] == "P-1" and row["state"] == "succeeded")

@@ -14,9 +14,13 @@ from typing import Any
 
 from sqlalchemy import (
     ColumnClause,
+    Float,
+    Integer,
+    Text,
     and_,
     bindparam,
     case,
+    cast,
     delete,
     exists,
     func,
@@ -37,14 +41,29 @@ JOB_COLUMNS = [c.name for c in jobs.columns]
 DEFAULTS = {"purged": 0}  # a row given without them (the columns are not null)
 SLACK_MS = 60_000  # an id is made just before its job's created_at: time bounds widen the id range by this
 CHUNK = 500  # rows per statement of a bulk write
+PAGE_SHAPES = 64  # page statements an index keeps (Index._page): the shapes of filter a service sees
 # the terminal states as SQL literals: a statement run with many parameter sets cannot expand a bound list
 ENDED: list[ColumnClause[str]] = [literal_column(f"'{state}'") for state in TERMINAL]
-POINT = ("created_ms", *SERIES)  # what a label row repeats of its job's: its point of a trend
+# the columns of a listed job (Index.listing), in this order; the JSON ones as their stored text
+LISTED = ("id", "state", "created_ms", "started_ms", "finished_ms", "attempts", "labels", "verdict", "error")
+JSON_TEXT = ("labels", "verdict", "error")
+POINT = ("created_ms", *SERIES)  # what a label row holds beside the label: its job's point of a trend
+
+
+def id_bound(ms: int) -> str:
+    """The smallest job id made at ``ms`` (epoch milliseconds); for a time before 1970 the smallest id
+    there is (ids count milliseconds from 1970: such a bound is below every id, as its text was)."""
+    return id_floor(max(ms, 0) / 1000)
 
 
 def _values(row: dict) -> dict:
     """The parameters of a job's row: every column (the not-null ones defaulted)."""
     return {name: row.get(name, DEFAULTS.get(name)) for name in JOB_COLUMNS}
+
+
+def _point(row: dict) -> dict:
+    """The parameters of :meth:`Index.put`'s statement on PostgreSQL that only its labels take."""
+    return {f"point_{name}": row.get(name) for name in SERIES}
 
 
 def _labels(row: dict) -> list[dict]:
@@ -67,6 +86,41 @@ def _insert(dialect: str) -> Callable[..., Any]:
     return sqlite_insert
 
 
+def _page_statement(columns: str, labels: int, states: int, verdict: bool | None, after: bool, before: bool,
+                    cursor: bool):
+    """A page's statement for one shape of the filter (:meth:`Index._page`), its values as parameters:
+    ``tenant``, ``key_<i>`` and ``value_<i>`` for each label, ``states``, ``cursor``, ``after`` and
+    ``after_id``, ``before`` and ``before_id`` (their id bounds), ``limit``."""
+    tenant = bindparam("tenant", type_=jobs.c.tenant.type)
+    chosen = (jobs,) if columns == "rows" else (cast(jobs.c[name], Text) if name in JSON_TEXT else jobs.c[name]
+                                                for name in LISTED)
+    if labels:  # the first label's jobs are one range of the labels' key, in id order
+        order = job_labels.c.job_id
+        query = (select(*chosen).select_from(job_labels.join(jobs, and_(
+            jobs.c.tenant == job_labels.c.tenant, jobs.c.id == job_labels.c.job_id)))
+            .where(job_labels.c.tenant == tenant, job_labels.c.key == bindparam("key_0"),
+                   job_labels.c.value == bindparam("value_0")))
+    else:
+        order = jobs.c.id
+        query = select(*chosen).where(jobs.c.tenant == tenant)
+    for i in range(1, labels):
+        other = job_labels.alias()
+        query = query.where(exists().where(other.c.tenant == tenant, other.c.job_id == jobs.c.id,
+                                           other.c.key == bindparam(f"key_{i}"),
+                                           other.c.value == bindparam(f"value_{i}")))
+    if cursor:
+        query = query.where(order > bindparam("cursor"))
+    if after:
+        query = query.where(order >= bindparam("after_id"), jobs.c.created_ms >= bindparam("after"))
+    if before:
+        query = query.where(order < bindparam("before_id"), jobs.c.created_ms < bindparam("before"))
+    if states:
+        query = query.where(jobs.c.state.in_(bindparam("states", expanding=True)))
+    if verdict is not None:
+        query = query.where(jobs.c.passed.is_(verdict))
+    return query.order_by(order).limit(bindparam("limit", type_=Integer))
+
+
 class Index:
     """The jobs, labels, batches and webhook outcomes of every tenant, in one database.
 
@@ -79,6 +133,7 @@ class Index:
     def __init__(self, engine: Engine):
         self.engine = engine
         self.insert = _insert(engine.dialect.name)
+        self._pages: dict[tuple, Any] = {}  # the statements of pages by the filter's shape (_page)
 
     @cached_property
     def _upserts(self):
@@ -112,7 +167,7 @@ class Index:
             self.put_many([row])
             return
         with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.execute(self._one[row["state"] in TERMINAL], _values(row))
+            connection.execute(self._one[row["state"] in TERMINAL], {**_values(row), **_point(row)})
 
     @cached_property
     def _one(self) -> dict[bool, Any]:
@@ -123,11 +178,12 @@ class Index:
         statement, _, _ = self._upserts
         written = statement.values({name: bindparam(name, type_=jobs.c[name].type) for name in JOB_COLUMNS})
         written = written.returning(jobs.c.tenant, jobs.c.id, jobs.c.state, jobs.c.labels,
-                                    *(jobs.c[name] for name in POINT)).cte("written")
+                                    jobs.c.created_ms).cte("written")
         pairs = func.json_each_text(written.c.labels).table_valued("key", "value").alias("label")
         succeeded = written.c.state == "succeeded"
+        # the figures only the labels hold (revision 0006) are parameters of their own (:func:`_point`)
         source = (select(written.c.tenant, pairs.c.key, pairs.c.value, written.c.id, written.c.created_ms,
-                         *(case((succeeded, written.c[name])) for name in SERIES))
+                         *(case((succeeded, cast(bindparam(f"point_{name}"), Float))) for name in SERIES))
                   .select_from(written).join(pairs, true()))
         names = ["tenant", "key", "value", "job_id", *POINT]
         added = self.insert(job_labels).from_select(names, source)
@@ -151,9 +207,18 @@ class Index:
                     connection.execute(labelled, labels)
 
     def delete(self, tenant: str, job_id: str) -> None:
-        """Remove a job's row and labels (a submit answered as refused leaves no row)."""
+        """Remove a job's row and labels (a submit answered as refused, a job whose records expired).
+
+        Its labels are found by their keys, from the row's ``labels``: ``job_labels`` is keyed by label
+        first, so a search by job id alone would read every label of the tenant.
+        """
         with self.engine.begin() as connection:
-            connection.execute(delete(job_labels).where(job_labels.c.tenant == tenant, job_labels.c.job_id == job_id))
+            labels = connection.execute(select(jobs.c.labels).where(jobs.c.tenant == tenant, jobs.c.id == job_id)
+                                        ).scalar()
+            for key, value in (labels or {}).items():
+                connection.execute(delete(job_labels).where(job_labels.c.tenant == tenant, job_labels.c.key == key,
+                                                            job_labels.c.value == value,
+                                                            job_labels.c.job_id == job_id))
             connection.execute(delete(jobs).where(jobs.c.tenant == tenant, jobs.c.id == job_id))
             connection.execute(delete(webhooks).where(webhooks.c.tenant == tenant, webhooks.c.job_id == job_id))
 
@@ -230,12 +295,28 @@ class Index:
         created_after, created_before : str, optional
             ISO 8601 times: after inclusive, before exclusive.
         """
-        query = self._filtered(tenant, labels or {}, states, verdict, created_after, created_before, cursor)
+        query, params = self._page("rows", tenant, labels or {}, states, verdict, created_after, created_before,
+                                   cursor, limit)
         with self.engine.connect() as connection:
-            rows = [dict(row._mapping) for row in connection.execute(query.limit(limit + 1))]
+            rows = [dict(row._mapping) for row in connection.execute(query, params)]
         more = len(rows) > limit
         rows = rows[:limit]
         return rows, rows[-1]["id"] if more else None
+
+    def listing(self, tenant: str, *, labels: dict[str, str] | None = None, states: Sequence[str] = (),
+                verdict: bool | None = None, created_after: str | None = None, created_before: str | None = None,
+                cursor: str | None = None, limit: int = 50) -> tuple[list[tuple], str | None]:
+        """:meth:`list_jobs`' page as the driver's tuples of the :data:`LISTED` columns, what
+        ``GET /v1/jobs`` shows: the id as its hex digits, the JSON columns as the text stored (compact,
+        ``database.dumps``), not decoded; and the cursor of the next page."""
+        query, params = self._page("listed", tenant, labels or {}, states, verdict, created_after, created_before,
+                                   cursor, limit)
+        with self.engine.connect() as connection:
+            # the driver's tuples as they are: SQLAlchemy's rows and their JSON decoding cost more than
+            # the query (bench/README.md)
+            found = connection.execute(query, params).cursor.fetchall()
+        page = [(bytes(row[0]).hex(), *row[1:]) for row in found[:limit]]
+        return page, page[-1][0] if len(found) > limit else None
 
     def trend(self, tenant: str, figure: str, *, labels: dict[str, str] | None = None,
               created_after: str | None = None, created_before: str | None = None, until_id: str | None = None,
@@ -262,18 +343,18 @@ class Index:
                                                other.c.job_id == series.c.job_id))
         after, before = to_ms(created_after), to_ms(created_before)
         if after is not None:
-            query = query.where(series.c.job_id >= id_floor((after - SLACK_MS) / 1000), series.c.created_ms >= after)
+            query = query.where(series.c.job_id >= id_bound(after - SLACK_MS), series.c.created_ms >= after)
         if before is not None:
-            query = query.where(series.c.job_id < id_floor((before + SLACK_MS) / 1000), series.c.created_ms < before)
+            query = query.where(series.c.job_id < id_bound(before + SLACK_MS), series.c.created_ms < before)
         if until_id is not None:
             query = query.where(series.c.job_id <= until_id)
         query = query.order_by(series.c.job_id.desc()).limit(limit)
         with self.engine.connect() as connection:
             # the driver's tuples as they are (these columns need no conversion): SQLAlchemy's rows cost
             # more than the query (bench/README.md)
-            found = list(connection.execute(query).cursor.fetchall())
-        found.reverse()
-        return found
+            found = connection.execute(query).cursor.fetchall()
+        # the ids as the driver gives them are their 16 bytes (models.JobId): their hex digits
+        return [(bytes(row[0]).hex(), *row[1:]) for row in reversed(found)]
 
     def counts(self) -> dict[tuple[str, str], int]:
         """``{(tenant, state): jobs}`` over the whole index (the metrics' gauge), from the totals the
@@ -288,36 +369,34 @@ class Index:
         with self.engine.connect() as connection:
             return {(tenant, state): n for tenant, state, n in connection.execute(query)}
 
-    def _filtered(self, tenant, labels, states, verdict, created_after, created_before, cursor):
+    def _page(self, columns: str, tenant: str, labels: dict[str, str], states: Sequence[str], verdict: bool | None,
+              created_after: str | None, created_before: str | None, cursor: str | None, limit: int):
+        """The statement of a page of :meth:`list_jobs` (``columns="rows"``: every column) or :meth:`listing`
+        (``"listed"``) and its parameters (``limit + 1`` rows: one more says there is a next page).
+
+        The statement has the values as parameters and is made once per shape of the filter (which
+        filters, how many labels and states; up to :data:`PAGE_SHAPES` of them kept): making and
+        compiling it cost a listing more than running it.
+        """
         unknown = set(states) - set(STATES)
         if unknown:
             raise ValueError(f"state: unknown state {sorted(unknown)[0]!r}")
         after, before = to_ms(created_after), to_ms(created_before)
         items = list(labels.items())
-        if items:  # the first label's jobs are one range of the labels' key, in id order
-            key, value = items[0]
-            order = job_labels.c.job_id
-            query = (select(jobs).select_from(job_labels.join(jobs, and_(
-                jobs.c.tenant == job_labels.c.tenant, jobs.c.id == job_labels.c.job_id)))
-                .where(job_labels.c.tenant == tenant, job_labels.c.key == key, job_labels.c.value == value))
-        else:
-            order = jobs.c.id
-            query = select(jobs).where(jobs.c.tenant == tenant)
-        for key, value in items[1:]:
-            other = job_labels.alias()
-            query = query.where(exists().where(other.c.tenant == tenant, other.c.job_id == jobs.c.id,
-                                               other.c.key == key, other.c.value == value))
-        if cursor:
-            query = query.where(order > cursor)
+        shape = (columns, len(items), len(states), verdict, after is not None, before is not None, bool(cursor))
+        statement = self._pages.get(shape)
+        if statement is None:
+            statement = _page_statement(*shape)
+            if len(self._pages) < PAGE_SHAPES:
+                self._pages[shape] = statement
+        params: dict[str, Any] = {"tenant": tenant, "limit": limit + 1, "cursor": cursor, "states": list(states)}
+        for i, (key, value) in enumerate(items):
+            params.update({f"key_{i}": key, f"value_{i}": value})
         if after is not None:
-            query = query.where(order >= id_floor((after - SLACK_MS) / 1000), jobs.c.created_ms >= after)
+            params.update(after=after, after_id=id_bound(after - SLACK_MS))
         if before is not None:
-            query = query.where(order < id_floor((before + SLACK_MS) / 1000), jobs.c.created_ms < before)
-        if states:
-            query = query.where(jobs.c.state.in_(list(states)))
-        if verdict is not None:
-            query = query.where(jobs.c.passed.is_(verdict))
-        return query.order_by(order)
+            params.update(before=before, before_id=id_bound(before + SLACK_MS))
+        return statement, params
 
     def retention_candidates(self, lifetimes: dict[str, float], at_ms: int, limit: int) -> list[tuple[str, str]]:
         """``(tenant, id)`` of up to ``limit`` ended jobs, oldest end first, with a kind whose lifetime
