@@ -23,10 +23,12 @@ def warm_up_kernels(*, signed: bool = True, pictures: bool = True) -> None:
     the preview's rasteriser. A worker calls it with every part before it forks its pool children."""
     from services.alignment.kernels import warm_up as warm_up_alignment
     from services.certify import warm_up as warm_up_certify
+    from services.surface.check_kernels import warm_up as warm_up_checks
     from services.surface.repair_kernels import warm_up as warm_up_repair
     from services.surface.sampling import warm_up as warm_up_sampling
 
     warm_up_repair()
+    warm_up_checks()
     warm_up()
     warm_up_alignment()
     warm_up_sampling()
@@ -53,9 +55,9 @@ def kernels_compiled() -> bool | None:
         from numba.core.registry import CPUDispatcher
 
         from services.distance import bvh, morton, pseudonormals, triangle
-        from services.surface import repair_kernels, sampling
+        from services.surface import check_kernels, repair_kernels, sampling
 
-        for module in (repair_kernels, bvh, morton, pseudonormals, sampling, triangle):
+        for module in (repair_kernels, check_kernels, bvh, morton, pseudonormals, sampling, triangle):
             kernels = [kernel for kernel in vars(module).values() if isinstance(kernel, CPUDispatcher)]
             caches = [cache for cache in (getattr(kernel, "_cache", None) for kernel in kernels)
                       if isinstance(cache, FunctionCache)]

@@ -32,7 +32,7 @@ from services.surface.cad import CAD_FORMATS, Tessellation
 from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface
 from services.surface.normals import estimate_normals
 from services.surface.readers import read_surface
-from services.surface.repair import bounds, clean_mesh, mesh_topology, signed_volume, triangle_areas
+from services.surface.repair import check_mesh
 
 
 @dataclass
@@ -297,20 +297,20 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
         raise MeshError(path, "not a mesh: no vertices or faces could be read")
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise MeshError(path, f"vertices have {vertices.shape[-1]} coordinates each, expected 3 (x y z)")
-    if faces.min() < 0 or faces.max() >= len(vertices):
+    checked = check_mesh(vertices, faces)  # every check and repair, in one compiled call
+    if checked.problem == "out of range":
         raise MeshError(path, f"faces refer to vertices outside 0..{len(vertices) - 1}")
-    _check_finite(path, vertices, "vertices")
-    vertices, faces, removed, kept = clean_mesh(vertices, faces)
-    regions = None if raw.regions is None else raw.regions[kept]
+    if checked.problem == "not finite":
+        _check_finite(path, vertices, "vertices")
+    removed, topology = checked.removed, checked.topology
+    vertices, faces = checked.vertices, checked.faces
+    regions = None if raw.regions is None else raw.regions[checked.kept]
     removed["unreferenced_vertices"] += raw.unreferenced
-    if len(faces) == 0:
+    if checked.problem == "no faces":
         raise MeshError(path, f"all {removed['degenerate_faces']:,} faces are degenerate (zero area)")
-    topology = mesh_topology(faces)
     messages = list(raw.warnings)
-    closed = topology["watertight"]
-    outward, flipped, volume = None, False, None
-    if closed and topology["consistently_oriented"]:
-        volume = signed_volume(vertices, faces)
+    outward, flipped, volume = None, False, checked.volume
+    if volume is not None:  # closed and consistently oriented
         if volume < 0:
             faces, flipped, volume = faces[:, ::-1].copy(), True, -volume  # each face in its place
             messages.append(
@@ -340,8 +340,8 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
         outward=outward,
         flipped=flipped,
         volume=volume,
-        bbox=_bbox(vertices),
-        area=float(triangle_areas(vertices, faces).sum()),
+        bbox=_bbox(checked.low, checked.high),
+        area=checked.area,
         units=raw.units,
         normals=None,
         regions=None if raw.region_names is None else len(raw.region_names),
@@ -401,6 +401,5 @@ def cloud_report(count: int, low: np.ndarray, high: np.ndarray, units: str | Non
     }
 
 
-def _bbox(points: np.ndarray) -> dict:
-    low, high = bounds(points)
+def _bbox(low: np.ndarray, high: np.ndarray) -> dict:
     return {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))}

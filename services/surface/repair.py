@@ -2,15 +2,19 @@
 
 Vertex merging (exact duplicates, found by a hash table over rows), unreferenced vertices, degenerate and
 duplicate faces; topology (boundary and non-manifold edges, orientation) and signed volume. The passes over
-every vertex, face and edge are compiled (``services.surface.repair_kernels``).
+every vertex, face and edge are compiled (``services.surface.repair_kernels``), and chained in one compiled
+call per mesh (``services.surface.check_kernels``): :func:`check_mesh` is all the loader does to a mesh.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from services.surface import check_kernels
 from services.surface.repair_kernels import bounds as _bounds
-from services.surface.repair_kernels import degenerate_faces, duplicate_faces, edge_counts, first_rows
+from services.surface.repair_kernels import edge_counts, first_rows
 from services.surface.repair_kernels import triangle_areas as _triangle_areas
 
 # |cross product| below this share of the longest edge squared is zero area up to float64 rounding.
@@ -40,7 +44,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     Parameters
     ----------
     vertices : (V, 3) float64
-    faces : (F, 3) int64
+    faces : (F, 3) int64, indices in 0..V-1
 
     Returns
     -------
@@ -49,29 +53,67 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     removed : dict of counts: unreferenced_vertices, merged_vertices, degenerate_faces, duplicate_faces
     kept : (F',) int64, ascending: which input face each output face is (per-face data follows with it)
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    vertices, faces, unreferenced = _drop_unused(vertices, faces)
-    first, group = first_occurrences(vertices + 0.0)  # + 0.0 turns -0.0 into 0.0 so that both merge
-    merged = len(vertices) - len(first)
-    if merged:  # each merged vertex keeps the place where it first appeared
-        vertices, faces = vertices[first], group[faces]
-    degenerate = degenerate_faces(_for_kernel(vertices, np.float64), _for_kernel(faces, np.int64), DEGENERATE_RATIO)
-    kept = np.flatnonzero(~degenerate)
-    if len(kept) < len(faces):
-        faces = faces[kept]
-    repeat = duplicate_faces(faces, len(vertices))  # the first of equal faces is kept
-    duplicate = int(repeat.sum())
-    if duplicate:
-        faces, kept = faces[~repeat], kept[~repeat]
-    vertices, faces, orphaned = _drop_unused(vertices, faces)
-    removed = {
-        "degenerate_faces": int(degenerate.sum()),
-        "duplicate_faces": int(duplicate),
-        "unreferenced_vertices": int(unreferenced + orphaned),
-        "merged_vertices": int(merged),
-    }
-    return vertices, faces, removed, kept
+    vertices, faces, kept, unreferenced, merged, degenerate, duplicate = check_kernels.clean(
+        _for_kernel(vertices, np.float64), _for_kernel(faces, np.int64), DEGENERATE_RATIO)
+    return vertices, faces, _removed(unreferenced, merged, degenerate, duplicate), kept
+
+
+def _removed(unreferenced: int, merged: int, degenerate: int, duplicate: int) -> dict:
+    return {"degenerate_faces": int(degenerate), "duplicate_faces": int(duplicate),
+            "unreferenced_vertices": int(unreferenced), "merged_vertices": int(merged)}
+
+
+@dataclass(frozen=True)
+class MeshCheck:
+    """What :func:`check_mesh` found and repaired.
+
+    Attributes
+    ----------
+    problem : None, or why the mesh is refused: "out of range" (a face's index outside 0..V-1),
+        "not finite" (a NaN or infinite coordinate), "no faces" (every face degenerate); the arrays are
+        then the input's (or, for "no faces", the cleaned ones) and the figures below meaningless
+    vertices, faces, removed, kept : as :func:`clean_mesh` returns them
+    topology : dict, as :func:`mesh_topology` returns it
+    low, high : (3,) float64, the bounding box (:func:`bounds`)
+    area : float, the summed area (``triangle_areas(...).sum()``)
+    volume : float or None, :func:`signed_volume` of a closed, consistently oriented mesh; None otherwise
+    """
+
+    problem: str | None
+    vertices: np.ndarray
+    faces: np.ndarray
+    removed: dict
+    kept: np.ndarray
+    topology: dict
+    low: np.ndarray
+    high: np.ndarray
+    area: float
+    volume: float | None
+
+
+_PROBLEMS = {check_kernels.OUT_OF_RANGE: "out of range", check_kernels.NOT_FINITE: "not finite",
+             check_kernels.NO_FACES: "no faces"}
+
+
+def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshCheck:
+    """Every check and repair the loader makes of a mesh, in one compiled call: the indices' range, finite
+    coordinates, :func:`clean_mesh`, :func:`mesh_topology`, :func:`bounds`, the area and
+    :func:`signed_volume`, each with the result it gives alone.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64, V >= 1
+    faces : (F, 3) int64, F >= 1
+    """
+    (status, vertices, faces, kept, unreferenced, merged, degenerate, duplicate, boundary, non_manifold,
+     inconsistent, low, high, areas, terms) = check_kernels.check(
+        _for_kernel(vertices, np.float64), _for_kernel(faces, np.int64), DEGENERATE_RATIO)
+    closed = status == check_kernels.OK and boundary == 0 and non_manifold == 0
+    topology = {"boundary_edges": int(boundary), "non_manifold_edges": int(non_manifold), "watertight": closed,
+                "consistently_oriented": inconsistent == 0}
+    volume = float(terms.sum() / 6.0) if closed and inconsistent == 0 else None
+    return MeshCheck(_PROBLEMS.get(status), vertices, faces, _removed(unreferenced, merged, degenerate, duplicate),
+                     kept, topology, low, high, float(areas.sum()), volume)
 
 
 def first_occurrences(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +133,8 @@ def first_occurrences(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"expected (N, 3) rows of an 8-byte dtype, got {rows.shape} {rows.dtype}")
     if len(rows) >= 2**32 - 1:  # the hash table holds 32-bit group ids
         raise ValueError(f"{len(rows):,} rows are too many to group")
-    return first_rows(rows.view(np.uint64))
+    first, group = first_rows(rows.view(np.uint64), False)
+    return first.copy(), group
 
 
 def _for_kernel(a: np.ndarray, dtype) -> np.ndarray:
@@ -99,15 +142,6 @@ def _for_kernel(a: np.ndarray, dtype) -> np.ndarray:
     other layouts apart, each a compilation of seconds at first use)."""
     a = np.ascontiguousarray(a, dtype=dtype)
     return a if a.flags.writeable else a.copy()
-
-
-def _drop_unused(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    used = np.zeros(len(vertices), dtype=bool)
-    used[faces] = True
-    if used.all():
-        return vertices, faces, 0
-    remap = np.cumsum(used) - 1
-    return vertices[used], remap[faces], int(len(vertices) - used.sum())
 
 
 def mesh_topology(faces: np.ndarray) -> dict:
@@ -130,7 +164,7 @@ def mesh_topology(faces: np.ndarray) -> dict:
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Volume enclosed by a closed mesh, positive when its faces wind counter-clockwise seen from outside."""
-    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    centre = vertices.mean(axis=0)  # about the centroid: less cancellation far from the origin
-    return float(np.einsum("ij,ij->i", v0 - centre, np.cross(v1 - centre, v2 - centre)).sum() / 6.0)
+    """Volume enclosed by a closed mesh, positive when its faces wind counter-clockwise seen from outside;
+    summed about the centroid (less cancellation far from the origin)."""
+    return float(check_kernels.volume_terms(_for_kernel(vertices, np.float64), _for_kernel(faces, np.int64)).sum()
+                 / 6.0)

@@ -31,8 +31,19 @@ def _mix(x):
 
 
 @njit(cache=True)
-def first_rows(bits):
-    """Identical rows of ``bits`` ((N, 3) uint64: the words of each row), exactly, in order of first appearance.
+def _word(w, plus_zero):
+    """``w``, or with ``plus_zero`` the bits of the float64 whose bits ``w`` are plus 0.0 (-0.0 becomes 0.0, as
+    numpy's ``rows + 0.0`` makes it, done by the same addition)."""
+    if plus_zero:
+        return np.float64(np.uint64(w).view(np.float64) + 0.0).view(np.uint64)
+    return w
+
+
+@njit(cache=True)
+def first_rows(bits, plus_zero):
+    """Identical rows of ``bits`` ((N, 3) uint64: the words of each row), exactly, in order of first appearance;
+    with ``plus_zero`` each word is read as a float64 plus 0.0 (the rows of ``(rows + 0.0).view(np.uint64)``,
+    without the copy).
 
     Returns
     -------
@@ -53,7 +64,7 @@ def first_rows(bits):
     group = np.empty(n, dtype=np.int64)
     distinct = 0
     for i in range(n):
-        b0, b1, b2 = bits[i, 0], bits[i, 1], bits[i, 2]
+        b0, b1, b2 = _word(bits[i, 0], plus_zero), _word(bits[i, 1], plus_zero), _word(bits[i, 2], plus_zero)
         h = _mix(_mix(_mix(b0) ^ b1) ^ b2)
         slot, tag = h & mask, h & high32
         while True:
@@ -67,11 +78,12 @@ def first_rows(bits):
             if entry & high32 == tag:
                 g = np.int64(entry & low32)
                 r = first[g]
-                if bits[r, 0] == b0 and bits[r, 1] == b1 and bits[r, 2] == b2:
+                if (_word(bits[r, 0], plus_zero) == b0 and _word(bits[r, 1], plus_zero) == b1
+                        and _word(bits[r, 2], plus_zero) == b2):
                     group[i] = g
                     break
             slot = (slot + np.uint64(1)) & mask
-    return first[:distinct].copy(), group
+    return first[:distinct], group  # (a view: the caller gathers with it, or copies it where it keeps it)
 
 
 @njit(cache=True)
@@ -129,6 +141,17 @@ def triangle_areas(vertices, faces):
 
 
 @njit(cache=True)
+def _edge(faces, f, k):
+    """Edge ``k`` of face ``f`` (from corner k to corner k + 1): (lower vertex, 2 * upper + 1 if it runs
+    upwards else 2 * upper)."""
+    a = faces[f, k]
+    b = faces[f, k + 1] if k < 2 else faces[f, 0]
+    if a < b:
+        return a, 2 * b + 1
+    return b, 2 * a
+
+
+@njit(cache=True)
 def edge_counts(faces, n):
     """Edge checks of triangles ``faces`` ((F, 3) int64, corners in 0..n-1).
 
@@ -139,24 +162,23 @@ def edge_counts(faces, n):
     inconsistent : int, edges of exactly two faces that both traverse it the same way
     """
     m = faces.shape[0]
-    start = np.zeros(n + 1, dtype=np.int64)
+    # a counting sort of the edges by their lower vertex: end[v] counts up to the end of v's bucket, then
+    # filling from the last edge back leaves it at the bucket's start (one array, no copy of the counts)
+    end = np.zeros(n + 1, dtype=np.int64)
     for f in range(m):
         for k in range(3):
-            a, b = faces[f, k], faces[f, (k + 1) % 3]
-            start[min(a, b) + 1] += 1
+            end[_edge(faces, f, k)[0]] += 1
     for v in range(n):
-        start[v + 1] += start[v]
-    fill = start[:-1].copy()
+        end[v + 1] += end[v]
     code = np.empty(3 * m, dtype=np.int64)  # per edge in its lower vertex's bucket: 2 * upper + direction
-    for f in range(m):
-        for k in range(3):
-            a, b = faces[f, k], faces[f, (k + 1) % 3]
-            low = min(a, b)
-            code[fill[low]] = 2 * max(a, b) + (1 if a < b else 0)
-            fill[low] += 1
+    for f in range(m - 1, -1, -1):
+        for k in range(2, -1, -1):
+            low, c = _edge(faces, f, k)
+            end[low] -= 1
+            code[end[low]] = c
     boundary = non_manifold = inconsistent = 0
     for v in range(n):
-        s, e = start[v], start[v + 1]
+        s, e = end[v], end[v + 1]  # (end[n] is the count of all)
         if e - s > 16:
             code[s:e].sort()
         else:  # most buckets hold a few edges: an insertion sort, no call
@@ -186,6 +208,18 @@ def edge_counts(faces, n):
 
 
 @njit(cache=True)
+def _sorted_corners(faces, f):
+    a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+    if a > b:
+        a, b = b, a
+    if b > c:
+        b, c = c, b
+    if a > b:
+        a, b = b, a
+    return a, b, c
+
+
+@njit(cache=True)
 def duplicate_faces(faces, n):
     """(F,) bool: the face's corner set (whatever the order) appeared in an earlier face.
 
@@ -194,45 +228,35 @@ def duplicate_faces(faces, n):
     fan), ordered by a stable sort of their other two corners.
     """
     m = faces.shape[0]
-    low = np.empty(m, dtype=np.int64)
-    mid = np.empty(m, dtype=np.int64)
-    high = np.empty(m, dtype=np.int64)
-    start = np.zeros(n + 1, dtype=np.int64)
+    end = np.zeros(n + 1, dtype=np.int64)  # as in edge_counts: bucket ends, then starts
     for f in range(m):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        if a > b:
-            a, b = b, a
-        if b > c:
-            b, c = c, b
-        if a > b:
-            a, b = b, a
-        low[f], mid[f], high[f] = a, b, c
-        start[a + 1] += 1
+        end[_sorted_corners(faces, f)[0]] += 1
     for v in range(n):
-        start[v + 1] += start[v]
-    fill = start[:-1].copy()
+        end[v + 1] += end[v]
     member = np.empty(m, dtype=np.int64)
-    for f in range(m):
-        member[fill[low[f]]] = f
-        fill[low[f]] += 1
+    for f in range(m - 1, -1, -1):
+        low = _sorted_corners(faces, f)[0]
+        end[low] -= 1
+        member[end[low]] = f
     out = np.zeros(m, dtype=np.bool_)
     for v in range(n):
-        s, e = start[v], start[v + 1]
+        s, e = end[v], end[v + 1]
         if e - s > 16:
             keys = np.empty(e - s, dtype=np.int64)
             for i in range(s, e):
-                keys[i - s] = mid[member[i]] * n + high[member[i]]
+                _, b, c = _sorted_corners(faces, member[i])
+                keys[i - s] = b * n + c
             order = np.argsort(keys, kind="mergesort")  # stable: the first face of equal ones comes first
             for i in range(1, e - s):
                 if keys[order[i]] == keys[order[i - 1]]:
                     out[member[s + order[i]]] = True
             continue
         for i in range(s + 1, e):
-            fi = member[i]
+            _, bi, ci = _sorted_corners(faces, member[i])
             for j in range(s, i):
-                fj = member[j]
-                if mid[fj] == mid[fi] and high[fj] == high[fi]:
-                    out[fi] = True
+                _, bj, cj = _sorted_corners(faces, member[j])
+                if bj == bi and cj == ci:
+                    out[member[i]] = True
                     break
     return out
 
@@ -255,7 +279,7 @@ def warm_up() -> None:
     """Compile the kernels (or load them from numba's cache) with the types the loader calls them with."""
     vertices = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0]])
     faces = np.array([[0, 1, 2], [2, 3, 0]], dtype=np.int64)
-    first_rows(vertices.view(np.uint64))
+    first_rows(vertices.view(np.uint64), False)
     duplicate_faces(faces, 4)
     degenerate_faces(vertices, faces, 1e-14)
     triangle_areas(vertices, faces)

@@ -1,24 +1,35 @@
-"""The compiled checks of loading (services.surface.repair_kernels) against the numpy implementation they
-replaced, kept here verbatim as the reference: the same merged vertices and faces in the same order, the
-same counts and topology, on the shared meshes and on hostile cases."""
+"""The compiled checks of loading (services.surface.repair_kernels, chained by services.surface.check_kernels)
+against the numpy implementation they replaced, kept here verbatim as the reference: the same merged vertices
+and faces in the same order, the same counts, topology, bounding box, area and volume, on the shared meshes
+and on hostile cases."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from services.surface import repair, repair_kernels
+from services.surface import check_kernels, repair, repair_kernels
 from services.surface.formats import READERS
 from services.surface.load import load_surface
 
 # ------------------------------------------------------------------ the numpy implementation (reference)
 
 
+def ref_drop_unused(vertices, faces):
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces] = True
+    if used.all():
+        return vertices, faces, 0
+    remap = np.cumsum(used) - 1
+    return vertices[used], remap[faces], int(len(vertices) - used.sum())
+
+
 def ref_clean_mesh(vertices, faces):
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    vertices, faces, unreferenced = repair._drop_unused(vertices, faces)  # numpy in both: not compiled
-    first, group = ref_first_occurrences(vertices + 0.0)
+    vertices, faces, unreferenced = ref_drop_unused(vertices, faces)
+    with np.errstate(invalid="ignore"):  # (a signalling NaN is quieted)
+        first, group = ref_first_occurrences(vertices + 0.0)
     merged = len(vertices) - len(first)
     if merged:
         vertices, faces = vertices[first], group[faces]
@@ -33,10 +44,16 @@ def ref_clean_mesh(vertices, faces):
     first, _ = ref_first_occurrences(np.sort(faces, axis=1))
     duplicate = len(faces) - len(first)
     faces, kept = faces[first], kept[first]
-    vertices, faces, orphaned = repair._drop_unused(vertices, faces)  # numpy in both: not compiled
+    vertices, faces, orphaned = ref_drop_unused(vertices, faces)
     removed = {"degenerate_faces": int(degenerate.sum()), "duplicate_faces": int(duplicate),
                "unreferenced_vertices": int(unreferenced + orphaned), "merged_vertices": int(merged)}
     return vertices, faces, removed, kept
+
+
+def ref_signed_volume(vertices, faces):
+    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    centre = vertices.mean(axis=0)
+    return float(np.einsum("ij,ij->i", v0 - centre, np.cross(v1 - centre, v2 - centre)).sum() / 6.0)
 
 
 def ref_first_occurrences(rows):
@@ -80,6 +97,32 @@ def assert_same_clean(vertices, faces):
     return got
 
 
+def bits(x):
+    return np.asarray(x, dtype=np.float64).view(np.uint64)
+
+
+def assert_same_check(vertices, faces):
+    """check_mesh (one compiled call) gives what the numpy steps give one after another, bit for bit."""
+    got = repair.check_mesh(vertices, faces)
+    v, f, removed, kept = ref_clean_mesh(vertices, faces)
+    assert got.problem is None
+    np.testing.assert_array_equal(bits(got.vertices), bits(v))
+    np.testing.assert_array_equal(got.faces, f)
+    np.testing.assert_array_equal(got.kept, kept)
+    assert got.removed == removed
+    topology = ref_mesh_topology(f)
+    assert got.topology == topology
+    assert got.low.tolist() == v.min(axis=0).tolist() and got.high.tolist() == v.max(axis=0).tolist()
+    v0 = v[f[:, 0]]
+    area = float((0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v0, v[f[:, 2]] - v0), axis=1)).sum())
+    assert bits(got.area) == bits(area)
+    if topology["watertight"] and topology["consistently_oriented"]:
+        assert got.volume is not None and bits(got.volume) == bits(ref_signed_volume(v, f))
+    else:
+        assert got.volume is None
+    return got
+
+
 def unwelded(vertices, faces):
     """Every face with corners of its own (as STL stores them), shuffled face order."""
     order = np.random.default_rng(0).permutation(len(faces))
@@ -102,6 +145,43 @@ def shared(meshes_dir):
 def test_shared_meshes_clean_as_the_numpy_implementation(shared):
     for _, vertices, faces in shared:
         assert_same_clean(vertices, faces)
+
+
+def test_shared_meshes_checked_in_one_call_as_by_the_numpy_steps(shared):
+    closed = 0
+    for _, vertices, faces in shared:
+        closed += assert_same_check(vertices, faces).volume is not None
+        assert_same_check(*unwelded(vertices, faces))
+        flipped = assert_same_check(vertices, faces[:, ::-1])
+        assert flipped.volume is None or flipped.volume < 0
+    assert closed >= 2  # the volume is compared, not only skipped
+
+
+def test_signed_volume_bit_for_bit_as_numpy(shared):
+    rng = np.random.default_rng(8)
+    cases = [(v, f) for _, v, f in shared]
+    cases += [(v + 1e6, f) for _, v, f in shared]  # far from the origin: the centroid matters
+    cases.append((rng.normal(size=(3000, 3)) * 10.0 ** rng.integers(-8, 9, size=(3000, 1)),
+                  rng.integers(0, 3000, size=(20_000, 3))))
+    for vertices, faces in cases:
+        assert bits(repair.signed_volume(vertices, faces)) == bits(ref_signed_volume(vertices, faces))
+
+
+def test_check_mesh_refuses_indices_out_of_range_non_finite_and_all_degenerate():
+    vertices = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    assert repair.check_mesh(vertices, np.array([[0, 1, 3]])).problem == "out of range"
+    assert repair.check_mesh(vertices, np.array([[0, -1, 2]])).problem == "out of range"
+    infinite = vertices.copy()
+    infinite[1, 2] = np.inf
+    assert repair.check_mesh(infinite, np.array([[0, 1, 2]])).problem == "not finite"
+    nan_unused = np.vstack([vertices, [[np.nan, 0, 0]]])  # every vertex is checked, used or not
+    assert repair.check_mesh(nan_unused, np.array([[0, 1, 2]])).problem == "not finite"
+    # out of range is told before the coordinates are looked at, as the loader did
+    assert repair.check_mesh(infinite, np.array([[0, 1, 5]])).problem == "out of range"
+    collinear = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    degenerate = repair.check_mesh(collinear, np.array([[0, 1, 2], [1, 1, 2]]))
+    assert degenerate.problem == "no faces" and degenerate.removed["degenerate_faces"] == 2
+    assert repair.check_mesh(vertices, np.array([[0, 1, 2]])).problem is None
 
 
 def test_shared_meshes_unwelded_merge_back_as_the_numpy_implementation(shared):
@@ -129,11 +209,16 @@ def test_shared_meshes_with_duplicated_and_permuted_faces(shared):
 def test_minus_zero_merges_with_zero_and_nan_rows_merge_only_bit_for_bit():
     nan_a = np.float64(np.nan)
     nan_b = np.frombuffer(np.uint64(0x7FF8000000000001).tobytes(), dtype=np.float64)[0]  # another NaN payload
+    # a signalling NaN: numpy's + 0.0 quiets it (the quiet bit set); the kernel reads it through the same addition
+    snan = np.frombuffer(np.uint64(0x7FF0000000000001).tobytes(), dtype=np.float64)[0]
+    quieted = np.frombuffer(np.uint64(0x7FF8000000000001).tobytes(), dtype=np.float64)[0]
     vertices = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [-0.0, 0, -0.0], [nan_a, 0, 0], [nan_a, 0, 0],
-                         [nan_b, 0, 0], [0, 0, 1]])
-    faces = np.array([[0, 1, 2], [3, 1, 7], [4, 5, 6], [4, 1, 2], [5, 2, 7], [6, 7, 1]])
+                         [nan_b, 0, 0], [0, 0, 1], [snan, 1, 1], [quieted, 1, 1]])
+    faces = np.array([[0, 1, 2], [3, 1, 7], [4, 5, 6], [4, 1, 2], [5, 2, 7], [6, 7, 1], [8, 9, 1]])
+    assert vertices[8].view(np.uint64)[0] == 0x7FF0000000000001  # still signalling in the input
     got = assert_same_clean(vertices, faces)
-    assert got[2]["merged_vertices"] == 2  # -0.0 with 0.0, the two identical NaN rows (not the other payload)
+    # -0.0 with 0.0, the two identical NaN rows (not the other payload), the signalling NaN with its quiet twin
+    assert got[2]["merged_vertices"] == 3
 
 
 def test_degenerate_faces_repeated_corners_collinear_and_at_the_threshold():
@@ -247,10 +332,12 @@ def test_rows_whose_hashes_collide_exactly_are_still_told_apart():
 
 
 def test_kernels_are_cached_and_warm_up_compiles_the_types_loading_uses(tmp_path):
-    kernels = [repair_kernels.first_rows, repair_kernels.degenerate_faces, repair_kernels.duplicate_faces,
+    kernels = [check_kernels.check, check_kernels.clean, check_kernels.volume_terms,
+               repair_kernels.first_rows, repair_kernels.degenerate_faces, repair_kernels.duplicate_faces,
                repair_kernels.edge_counts, repair_kernels.triangle_areas, repair_kernels.bounds]
     assert all(k._cache.__class__.__name__ != "NullCache" for k in kernels)  # njit(cache=True)
     repair_kernels.warm_up()
+    check_kernels.warm_up()
     compiled = [len(k.signatures) for k in kernels]
     path = tmp_path / "quad.obj"
     path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv -0 0 0\nf 1 2 3\nf 5 3 4\nf 2 3 1\n")
