@@ -17,8 +17,9 @@ line's nominal is parsed once per worker, not once per job; their arrays are rea
 
 from __future__ import annotations
 
-import copy
 import hashlib
+import os
+import stat
 import threading
 import warnings
 from collections import OrderedDict
@@ -91,11 +92,15 @@ UNCACHEABLE = ("gltf",)  # a .gltf names sibling buffer files: its own bytes do 
 class _Kept:
     surface: Surface  # arrays read-only
     nbytes: int
+    stored: bool = False  # in the cache, so shared with later loads of the same bytes
 
     def copy_for(self, path: Path) -> Surface:
-        """The kept surface as loaded from ``path``: read-only views of its arrays, a report of its own."""
+        """The kept surface as loaded from ``path``: read-only views of its arrays, a report of its own (the
+        surface itself when the cache did not store it: nobody else holds it)."""
         s = self.surface
-        report = copy.deepcopy(s.report)
+        if not self.stored:
+            return s
+        report = _copied(s.report)
         report["path"] = str(path)
         faces = None if s.faces is None else s.faces.view()
         normals = None if s.point_normals is None else s.point_normals.view()
@@ -147,10 +152,11 @@ class SurfaceCache:
         frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report, regions,
                          surface.region_names, attributes)
         arrays = (frozen.vertices, faces, normals, regions, *attributes.values())
-        kept = _Kept(frozen, sum(a.nbytes for a in arrays if a is not None))
+        nbytes = sum(a.nbytes for a in arrays if a is not None)
         with self._lock:
-            if key is None or kept.nbytes > self.budget:
-                return kept
+            if key is None or nbytes > self.budget:
+                return _Kept(frozen, nbytes)
+            kept = _Kept(frozen, nbytes, stored=True)
             previous = self._kept.pop(key, None)
             self.nbytes += kept.nbytes - (previous.nbytes if previous else 0)
             self._kept[key] = kept
@@ -162,6 +168,16 @@ class SurfaceCache:
         with self._lock:
             self._kept.clear()
             self.nbytes = 0
+
+
+def _copied(value):
+    """A copy of a report (dicts and lists of JSON values, nested; tuples of them), like ``copy.deepcopy`` at a
+    small part of its cost."""
+    if isinstance(value, dict):
+        return {key: _copied(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_copied(item) for item in value)
+    return value
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -251,11 +267,15 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
 
 
 def _read_bytes(path: Path, max_bytes: int | None) -> bytes:
-    if not path.exists():
-        raise MeshError(path, "file not found")
-    if not path.is_file():
+    try:
+        info = os.stat(path)  # (once: a small file's load is a few hundred microseconds)
+    except (FileNotFoundError, NotADirectoryError):
+        raise MeshError(path, "file not found") from None
+    except OSError as exc:
+        raise MeshError(path, f"cannot read the file ({_one_line(exc)})") from None
+    if not stat.S_ISREG(info.st_mode):
         raise MeshError(path, "not a regular file")
-    size = path.stat().st_size
+    size = info.st_size
     if size == 0:
         raise MeshError(path, "the file is empty")
     if max_bytes is not None and size > max_bytes:

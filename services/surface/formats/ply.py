@@ -38,7 +38,8 @@ class _PlyElement:
 
 @dataclass
 class _PlyList:
-    """A list property of every row: the items of all rows in turn, and how many each row has."""
+    """A list property of every row: the items of all rows in turn ((K,), or (N, L) when every row has L
+    items), and how many each row has."""
 
     items: np.ndarray
     lengths: np.ndarray
@@ -205,8 +206,15 @@ def _ply_binary_element(path: Path, data: bytes, position: int, element: _PlyEle
     row) each read as one strided view, their count fields all checked; the usual file is a single run
     (all triangles), a mostly-triangle one a few. Past ``_PLY_RUNS`` runs the rest is walked row by row."""
     n, props = element.count, element.properties
+    if n == 0:
+        return {}, position  # as an ASCII body's: the element's properties absent
     pieces: list[np.ndarray] = []
     done, p = 0, position
+    whole = _ply_single_run(path, data, p, element, order, elements)
+    if whole is not None:  # the usual file: one view of every row, no pieces to join
+        return {prop.name: whole[prop.name] if prop.count_type is None else
+                _PlyList(whole[prop.name], np.full(n, whole[prop.name].shape[1]))
+                for prop in props}, p + n * whole.itemsize
     while done < n and len(pieces) < _PLY_RUNS:
         row = _ply_row_layout(path, data, p, element, order, elements)
         counts = [("#" + prop.name, row[prop.name].shape[0]) for prop in props if prop.count_type is not None]
@@ -244,6 +252,21 @@ def _ply_binary_element(path: Path, data: bytes, position: int, element: _PlyEle
                 out[prop.name] = _PlyList(np.concatenate([out[prop.name].items, rest[prop.name].items]),
                                           np.concatenate([out[prop.name].lengths, rest[prop.name].lengths]))
     return out, p
+
+
+def _ply_single_run(path: Path, data: bytes, p: int, element: _PlyElement, order: str,
+                    elements: list[_PlyElement]) -> np.ndarray | None:
+    """All of an element's rows from byte ``p`` as one structured view when they are laid out as the first
+    (no lists, or every list as long as the first row's: all triangles), every count field checked; None
+    when the rows differ or the file ends before the last (the general walk then finds where and says so)."""
+    row = _ply_row_layout(path, data, p, element, order, elements)
+    if p + element.count * row.itemsize > len(data):
+        return None
+    table = np.frombuffer(data, row, element.count, p)
+    for prop in element.properties:
+        if prop.count_type is not None and not (table["#" + prop.name] == table[prop.name].shape[1]).all():
+            return None
+    return table
 
 
 def _ply_row_layout(path: Path, data: bytes, p: int, element: _PlyElement, order: str,
@@ -321,7 +344,7 @@ def _ply_surface(path: Path, elements: list[_PlyElement], values: dict[str, dict
     vertex = values.get("vertex", {})
     if not counts.get("vertex") or not all(isinstance(vertex.get(a), np.ndarray) for a in "xyz"):
         raise MeshError(path, "the PLY file has no 'vertex' element with x, y and z")
-    vertices = np.column_stack([vertex[a] for a in "xyz"]).astype(np.float64)
+    vertices = _float_columns([vertex[a] for a in "xyz"])
     faces = []
     if counts.get("tristrips"):
         strips = _ply_indices(path, values["tristrips"], "tristrips")
@@ -345,8 +368,17 @@ def _ply_surface(path: Path, elements: list[_PlyElement], values: dict[str, dict
         return raw
     normals = None
     if all(isinstance(vertex.get(a), np.ndarray) for a in ("nx", "ny", "nz")):
-        normals = np.column_stack([vertex[a] for a in ("nx", "ny", "nz")]).astype(np.float64)
+        normals = _float_columns([vertex[a] for a in ("nx", "ny", "nz")])
     return RawSurface(vertices, None, normals)
+
+
+def _float_columns(columns: list[np.ndarray]) -> np.ndarray:
+    """(N, k) float64 of k (N,) columns (strided views of the rows, any number type): one array, each column
+    converted into it."""
+    out = np.empty((len(columns[0]), len(columns)), dtype=np.float64)
+    for k, column in enumerate(columns):
+        out[:, k] = column
+    return out
 
 
 PLY_REGION = "region"  # an integer property of the face element: its value names the face's region
@@ -368,7 +400,7 @@ def _ply_indices(path: Path, element: dict, name: str) -> _PlyList:
     found = element.get("vertex_indices", element.get("vertex_index"))
     if not isinstance(found, _PlyList) or found.items.dtype.kind not in "iu":
         raise MeshError(path, f"the {name} element has no integer 'vertex_indices' list")
-    return _PlyList(found.items.astype(np.int64), found.lengths)
+    return _PlyList(found.items.astype(np.int64).reshape(-1), found.lengths)  # (one copy of the rows' items)
 
 
 def strips_to_triangles(strips: np.ndarray) -> np.ndarray:
