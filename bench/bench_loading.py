@@ -5,7 +5,9 @@ wavy surface, 1,598,472 faces) is written once by trimesh as OBJ (no normals), b
 ASCII OFF into a temporary folder; then every reader reads every file ``--repeats`` times, interleaved
 (reader order rotated each round). Timed: ``services.surface.load.load_surface`` (with every check and
 repair it does, no cache), ``open3d.io.read_triangle_mesh``, ``trimesh.load(path, force="mesh")``
-(trimesh's default processing: it merges duplicate vertices, as Abstand's STL reader does). Medians, s.
+(trimesh's default processing: it merges duplicate vertices, as Abstand's STL reader does). Medians, s; a
+sample of a small file is the mean of as many loads in a row as take ``--min-sample`` seconds (default
+0.02), so that a file read in a millisecond is not judged by three single loads on a shared machine.
 
     PYTHONPATH=$PWD python bench/bench_loading.py --repeats 3
     PYTHONPATH=$PWD python bench/bench_loading.py --repeats 5 --meshes "height field" --formats ply,stl
@@ -77,11 +79,24 @@ def readers():
             "trimesh": lambda p: trimesh.load(p, force="mesh")}
 
 
+def _sample(read, path: Path, least: float) -> float:
+    """Seconds per load of ``path``: the mean of as many loads in a row as take ``least`` seconds."""
+    count, clock = 0, time.perf_counter()
+    while True:
+        read(path)
+        count += 1
+        elapsed = time.perf_counter() - clock
+        if elapsed >= least:
+            return elapsed / count
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--meshes", help="only the meshes whose name holds this text (e.g. 'height field')")
     parser.add_argument("--formats", default=",".join(FORMATS), help="comma-separated, of " + ", ".join(FORMATS))
+    parser.add_argument("--min-sample", type=float, default=0.02,
+                        help="seconds of loads in a row per sample (their mean is the sample)")
     args = parser.parse_args(argv)
     funcs = readers()
     with tempfile.TemporaryDirectory(prefix="abstand-bench-loading-") as tmp:
@@ -96,17 +111,16 @@ def main(argv=None) -> int:
             for name, _, paths in inputs:
                 for fmt, path in paths.items():
                     for reader in order:
-                        clock = time.perf_counter()
-                        funcs[reader](path)
-                        times.setdefault((name, fmt, reader), []).append(time.perf_counter() - clock)
+                        times.setdefault((name, fmt, reader), []).append(
+                            _sample(funcs[reader], path, args.min_sample))
         print(f"load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}; medians of {args.repeats}\n")
         print("| mesh | faces | format | MB | abstand s | open3d s | trimesh s | abstand / open3d | abstand / trimesh |")
         print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
         for name, faces, paths in inputs:
             for fmt, path in paths.items():
                 m = {reader: statistics.median(times[(name, fmt, reader)]) for reader in names}
-                print(f"| {name} | {faces:,} | {fmt} | {path.stat().st_size / 1e6:.1f} | {m['abstand']:.3f} | "
-                      f"{m['open3d']:.3f} | {m['trimesh']:.3f} | {m['abstand'] / m['open3d']:.2f} | "
+                print(f"| {name} | {faces:,} | {fmt} | {path.stat().st_size / 1e6:.1f} | {m['abstand']:.4f} | "
+                      f"{m['open3d']:.4f} | {m['trimesh']:.4f} | {m['abstand'] / m['open3d']:.2f} | "
                       f"{m['abstand'] / m['trimesh']:.2f} |")
     return 0
 

@@ -43,12 +43,65 @@ def _parse_numbers(text: bytes, dtype) -> np.ndarray | None:
     """Every word of ``text`` as a number of ``dtype``, or None if any word is not one."""
     if not text or text.isspace():  # (numpy warns on text without a number, as on a bad word)
         return np.zeros(0, dtype=dtype)
+    if np.dtype(dtype) == np.float64:
+        values = _plain_decimals(text)
+        if values is not None:
+            return values
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # numpy only warns when it stops at a word that is no number
             return np.fromstring(text, dtype=dtype, sep=" ")
     except (ValueError, Warning):
         return None
+
+
+_POWERS_OF_TEN = np.array([10.0**k for k in range(23)])  # each exact in float64 (10**22 < 2**53 * 2**22)
+_DECIMAL_BYTES = np.zeros(256, dtype=np.uint8)  # 1: a digit, 2: '-', 3: '.', 4: space, tab or line end
+_DECIMAL_BYTES[ord("0"):ord("9") + 1] = 1
+_DECIMAL_BYTES[[ord("-"), ord("."), ord(" "), ord("\t"), ord("\n")]] = [2, 3, 4, 4, 4]
+_DECIMAL_BYTES.flags.writeable = False
+
+
+def _plain_decimals(text: bytes) -> np.ndarray | None:
+    """The words of ``text`` as float64 when every one is a plain decimal (``-12.0625``: digits, at most one
+    point, a leading minus, no exponent) whose digits make an integer below 2**53; None otherwise (the caller
+    parses it as before).
+
+    Bit for bit what numpy's correctly rounded parse gives, at the cost of an integer parse: a word's digits
+    without its point are an integer m below 2**53 (exact in float64) and its f digits after the point make
+    its value m / 10**f, and for f <= 22 10**f is exact too, so the one division rounds the exact value
+    correctly (Clinger's fast path, the one every correctly rounding strtod takes first). -0.0 keeps its sign.
+    """
+    a = np.frombuffer(text, dtype=np.uint8)
+    kind = _DECIMAL_BYTES[a]
+    if not kind.all():  # a letter (an exponent, inf, nan), a plus, another control byte: numpy's parse
+        return None
+    space = kind == 4
+    edge = np.flatnonzero(np.diff(np.concatenate(([True], space, [True])).view(np.int8)))
+    start, end = edge[0::2], edge[1::2]  # words: [start, end)
+    minus, point = np.flatnonzero(kind == 2), np.flatnonzero(kind == 3)
+    word_of_point = np.searchsorted(start, point, side="right") - 1
+    if not space[minus[minus > 0] - 1].all():  # a minus inside a word ("1-2")
+        return None
+    if (np.diff(word_of_point) == 0).any():  # two points in a word (points and their words both ascend)
+        return None
+    negative = kind[start] == 2
+    has_point = np.zeros(len(start), dtype=bool)
+    has_point[word_of_point] = True
+    digits = end - start - negative - has_point
+    # ("-", ".", "-."; or 17 digits and more, as full-precision writers give: mostly not exact, numpy's parse)
+    if len(start) == 0 or digits.min() < 1 or digits.max() > 16:
+        return None
+    fraction = np.zeros(len(start), dtype=np.int64)
+    fraction[word_of_point] = end[word_of_point] - point - 1
+    if fraction.max() > 22:
+        return None
+    mantissa = np.fromstring(a[kind != 3].tobytes(), dtype=np.int64, sep=" ")
+    if len(mantissa) != len(start) or np.abs(mantissa).max() >= 2**53:  # (not exact in float64)
+        return None
+    values = mantissa / _POWERS_OF_TEN[fraction]
+    values[negative & (mantissa == 0)] = -0.0
+    return values
 
 
 def _numbers(path: Path, text: bytes, words: int, file_line: np.ndarray, dtype) -> np.ndarray:
