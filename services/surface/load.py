@@ -143,13 +143,20 @@ class SurfaceCache:
             self.hits += 1
             return kept
 
-    def keep(self, key: tuple[str, str] | None, surface: Surface) -> _Kept:
-        """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry."""
-        faces = None if surface.faces is None else _frozen(surface.faces)
-        normals = None if surface.point_normals is None else _frozen(surface.point_normals)
-        regions = None if surface.regions is None else _frozen(surface.regions)
-        attributes = {name: _frozen(a) for name, a in surface.point_attributes.items()}
-        frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report, regions,
+    def keep(self, key: tuple[str, str] | None, surface: Surface, *, private: bool = False) -> _Kept:
+        """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry.
+
+        ``private``: nothing but ``surface`` reaches its arrays' memory (``load_surface``'s own, fresh from the
+        file), so they are frozen in place; otherwise an array that does not own its memory is copied first
+        (its base could still be written through)."""
+        def freeze(a: np.ndarray) -> np.ndarray:
+            return _frozen(a, private)
+
+        faces = None if surface.faces is None else freeze(surface.faces)
+        normals = None if surface.point_normals is None else freeze(surface.point_normals)
+        regions = None if surface.regions is None else freeze(surface.regions)
+        attributes = {name: freeze(a) for name, a in surface.point_attributes.items()}
+        frozen = Surface(surface.path, freeze(surface.vertices), faces, normals, surface.report, regions,
                          surface.region_names, attributes)
         arrays = (frozen.vertices, faces, normals, regions, *attributes.values())
         nbytes = sum(a.nbytes for a in arrays if a is not None)
@@ -180,9 +187,13 @@ def _copied(value):
     return value
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    """``a`` as a read-only array that owns its memory (a view's base could still be written through)."""
-    if not (type(a) is np.ndarray and a.flags.owndata and a.flags.c_contiguous):
+def _frozen(a: np.ndarray, private: bool = False) -> np.ndarray:
+    """``a`` as a read-only array that owns its memory (a view's base could still be written through), or,
+    ``private``, that nothing else reaches: then a contiguous view of no larger an array is frozen as it is
+    (the cache counts the bytes it keeps)."""
+    base = a.base
+    owned = a.flags.owndata or (private and (not isinstance(base, np.ndarray) or base.nbytes <= a.nbytes))
+    if not (type(a) is np.ndarray and owned and a.flags.c_contiguous):
         a = np.array(a, order="C")
     a.flags.writeable = False
     return a
@@ -260,7 +271,7 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
     _check_elements(path, raw, max_elements)
     report = {"path": str(path), "format": fmt, "sha256": digest, "bytes": len(data)}
     surface = _finish_cloud(path, raw, report) if raw.faces is None else _finish_mesh(path, raw, report)
-    return cache.keep(key, surface).copy_for(path)
+    return cache.keep(key, surface, private=True).copy_for(path)  # (the readers' and the kernels' arrays)
 
 
 # ------------------------------------------------------------------------------------------------ the file

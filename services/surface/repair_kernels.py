@@ -162,15 +162,23 @@ def edge_counts(faces, n):
     inconsistent : int, edges of exactly two faces that both traverse it the same way
     """
     m = faces.shape[0]
+    if 2 * n + 1 < 2**31 and 3 * m < 2**31:  # 32-bit codes and bucket ends: half the memory to fill and read
+        return _edge_counts(faces, n, np.zeros(n + 1, dtype=np.int32), np.empty(3 * m, dtype=np.int32))
+    return _edge_counts(faces, n, np.zeros(n + 1, dtype=np.int64), np.empty(3 * m, dtype=np.int64))
+
+
+@njit(cache=True)
+def _edge_counts(faces, n, end, code):
+    """:func:`edge_counts` with ``end`` ((n + 1,) zeros) and ``code`` ((3F,)) of an integer type wide enough."""
+    m = faces.shape[0]
     # a counting sort of the edges by their lower vertex: end[v] counts up to the end of v's bucket, then
     # filling from the last edge back leaves it at the bucket's start (one array, no copy of the counts)
-    end = np.zeros(n + 1, dtype=np.int64)
     for f in range(m):
         for k in range(3):
             end[_edge(faces, f, k)[0]] += 1
     for v in range(n):
         end[v + 1] += end[v]
-    code = np.empty(3 * m, dtype=np.int64)  # per edge in its lower vertex's bucket: 2 * upper + direction
+    # per edge in its lower vertex's bucket: 2 * upper + direction
     for f in range(m - 1, -1, -1):
         for k in range(2, -1, -1):
             low, c = _edge(faces, f, k)
@@ -228,12 +236,20 @@ def duplicate_faces(faces, n):
     fan), ordered by a stable sort of their other two corners.
     """
     m = faces.shape[0]
-    end = np.zeros(n + 1, dtype=np.int64)  # as in edge_counts: bucket ends, then starts
+    if n + 1 < 2**31 and m < 2**31:  # 32-bit bucket ends and members, as in edge_counts
+        return _duplicate_faces(faces, n, np.zeros(n + 1, dtype=np.int32), np.empty(m, dtype=np.int32))
+    return _duplicate_faces(faces, n, np.zeros(n + 1, dtype=np.int64), np.empty(m, dtype=np.int64))
+
+
+@njit(cache=True)
+def _duplicate_faces(faces, n, end, member):
+    """:func:`duplicate_faces` with ``end`` ((n + 1,) zeros) and ``member`` ((F,)) of an integer type wide enough."""
+    m = faces.shape[0]
+    # as in edge_counts: bucket ends, then starts
     for f in range(m):
         end[_sorted_corners(faces, f)[0]] += 1
     for v in range(n):
         end[v + 1] += end[v]
-    member = np.empty(m, dtype=np.int64)
     for f in range(m - 1, -1, -1):
         low = _sorted_corners(faces, f)[0]
         end[low] -= 1
