@@ -17,8 +17,9 @@ line's nominal is parsed once per worker, not once per job; their arrays are rea
 
 from __future__ import annotations
 
-import copy
 import hashlib
+import os
+import stat
 import threading
 import warnings
 from collections import OrderedDict
@@ -32,7 +33,7 @@ from services.surface.cad import CAD_FORMATS, Tessellation
 from services.surface.formats import CLOUD_FORMATS, MESH_FORMATS, RawSurface
 from services.surface.normals import estimate_normals
 from services.surface.readers import read_surface
-from services.surface.repair import bounds, clean_mesh, mesh_topology, signed_volume, triangle_areas
+from services.surface.repair import check_mesh
 
 
 @dataclass
@@ -91,11 +92,15 @@ UNCACHEABLE = ("gltf",)  # a .gltf names sibling buffer files: its own bytes do 
 class _Kept:
     surface: Surface  # arrays read-only
     nbytes: int
+    stored: bool = False  # in the cache, so shared with later loads of the same bytes
 
     def copy_for(self, path: Path) -> Surface:
-        """The kept surface as loaded from ``path``: read-only views of its arrays, a report of its own."""
+        """The kept surface as loaded from ``path``: read-only views of its arrays, a report of its own (the
+        surface itself when the cache did not store it: nobody else holds it)."""
         s = self.surface
-        report = copy.deepcopy(s.report)
+        if not self.stored:
+            return s
+        report = _copied(s.report)
         report["path"] = str(path)
         faces = None if s.faces is None else s.faces.view()
         normals = None if s.point_normals is None else s.point_normals.view()
@@ -138,19 +143,27 @@ class SurfaceCache:
             self.hits += 1
             return kept
 
-    def keep(self, key: tuple[str, str] | None, surface: Surface) -> _Kept:
-        """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry."""
-        faces = None if surface.faces is None else _frozen(surface.faces)
-        normals = None if surface.point_normals is None else _frozen(surface.point_normals)
-        regions = None if surface.regions is None else _frozen(surface.regions)
-        attributes = {name: _frozen(a) for name, a in surface.point_attributes.items()}
-        frozen = Surface(surface.path, _frozen(surface.vertices), faces, normals, surface.report, regions,
+    def keep(self, key: tuple[str, str] | None, surface: Surface, *, private: bool = False) -> _Kept:
+        """Freeze ``surface``'s arrays and keep it under ``key`` if it fits; return the frozen entry.
+
+        ``private``: nothing but ``surface`` reaches its arrays' memory (``load_surface``'s own, fresh from the
+        file), so they are frozen in place; otherwise an array that does not own its memory is copied first
+        (its base could still be written through)."""
+        def freeze(a: np.ndarray) -> np.ndarray:
+            return _frozen(a, private)
+
+        faces = None if surface.faces is None else freeze(surface.faces)
+        normals = None if surface.point_normals is None else freeze(surface.point_normals)
+        regions = None if surface.regions is None else freeze(surface.regions)
+        attributes = {name: freeze(a) for name, a in surface.point_attributes.items()}
+        frozen = Surface(surface.path, freeze(surface.vertices), faces, normals, surface.report, regions,
                          surface.region_names, attributes)
         arrays = (frozen.vertices, faces, normals, regions, *attributes.values())
-        kept = _Kept(frozen, sum(a.nbytes for a in arrays if a is not None))
+        nbytes = sum(a.nbytes for a in arrays if a is not None)
         with self._lock:
-            if key is None or kept.nbytes > self.budget:
-                return kept
+            if key is None or nbytes > self.budget:
+                return _Kept(frozen, nbytes)
+            kept = _Kept(frozen, nbytes, stored=True)
             previous = self._kept.pop(key, None)
             self.nbytes += kept.nbytes - (previous.nbytes if previous else 0)
             self._kept[key] = kept
@@ -164,9 +177,23 @@ class SurfaceCache:
             self.nbytes = 0
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    """``a`` as a read-only array that owns its memory (a view's base could still be written through)."""
-    if not (type(a) is np.ndarray and a.flags.owndata and a.flags.c_contiguous):
+def _copied(value):
+    """A copy of a report (dicts and lists of JSON values, nested; tuples of them), like ``copy.deepcopy`` at a
+    small part of its cost."""
+    if isinstance(value, dict):
+        return {key: _copied(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_copied(item) for item in value)
+    return value
+
+
+def _frozen(a: np.ndarray, private: bool = False) -> np.ndarray:
+    """``a`` as a read-only array that owns its memory (a view's base could still be written through), or,
+    ``private``, that nothing else reaches: then a contiguous view of no larger an array is frozen as it is
+    (the cache counts the bytes it keeps)."""
+    base = a.base
+    owned = a.flags.owndata or (private and (not isinstance(base, np.ndarray) or base.nbytes <= a.nbytes))
+    if not (type(a) is np.ndarray and owned and a.flags.c_contiguous):
         a = np.array(a, order="C")
     a.flags.writeable = False
     return a
@@ -244,18 +271,22 @@ def load_surface(path: str | Path, *, max_bytes: int | None = None, max_elements
     _check_elements(path, raw, max_elements)
     report = {"path": str(path), "format": fmt, "sha256": digest, "bytes": len(data)}
     surface = _finish_cloud(path, raw, report) if raw.faces is None else _finish_mesh(path, raw, report)
-    return cache.keep(key, surface).copy_for(path)
+    return cache.keep(key, surface, private=True).copy_for(path)  # (the readers' and the kernels' arrays)
 
 
 # ------------------------------------------------------------------------------------------------ the file
 
 
 def _read_bytes(path: Path, max_bytes: int | None) -> bytes:
-    if not path.exists():
-        raise MeshError(path, "file not found")
-    if not path.is_file():
+    try:
+        info = os.stat(path)  # (once: a small file's load is a few hundred microseconds)
+    except (FileNotFoundError, NotADirectoryError):
+        raise MeshError(path, "file not found") from None
+    except OSError as exc:
+        raise MeshError(path, f"cannot read the file ({_one_line(exc)})") from None
+    if not stat.S_ISREG(info.st_mode):
         raise MeshError(path, "not a regular file")
-    size = path.stat().st_size
+    size = info.st_size
     if size == 0:
         raise MeshError(path, "the file is empty")
     if max_bytes is not None and size > max_bytes:
@@ -297,20 +328,20 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
         raise MeshError(path, "not a mesh: no vertices or faces could be read")
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise MeshError(path, f"vertices have {vertices.shape[-1]} coordinates each, expected 3 (x y z)")
-    if faces.min() < 0 or faces.max() >= len(vertices):
+    checked = check_mesh(vertices, faces)  # every check and repair, in one compiled call
+    if checked.problem == "out of range":
         raise MeshError(path, f"faces refer to vertices outside 0..{len(vertices) - 1}")
-    _check_finite(path, vertices, "vertices")
-    vertices, faces, removed, kept = clean_mesh(vertices, faces)
-    regions = None if raw.regions is None else raw.regions[kept]
+    if checked.problem == "not finite":
+        _check_finite(path, vertices, "vertices")
+    removed, topology = checked.removed, checked.topology
+    vertices, faces = checked.vertices, checked.faces
+    regions = None if raw.regions is None else raw.regions[checked.kept]
     removed["unreferenced_vertices"] += raw.unreferenced
-    if len(faces) == 0:
+    if checked.problem == "no faces":
         raise MeshError(path, f"all {removed['degenerate_faces']:,} faces are degenerate (zero area)")
-    topology = mesh_topology(faces)
     messages = list(raw.warnings)
-    closed = topology["watertight"]
-    outward, flipped, volume = None, False, None
-    if closed and topology["consistently_oriented"]:
-        volume = signed_volume(vertices, faces)
+    outward, flipped, volume = None, False, checked.volume
+    if volume is not None:  # closed and consistently oriented
         if volume < 0:
             faces, flipped, volume = faces[:, ::-1].copy(), True, -volume  # each face in its place
             messages.append(
@@ -340,8 +371,8 @@ def _finish_mesh(path: Path, raw: RawSurface, report: dict) -> Surface:
         outward=outward,
         flipped=flipped,
         volume=volume,
-        bbox=_bbox(vertices),
-        area=float(triangle_areas(vertices, faces).sum()),
+        bbox=_bbox(checked.low, checked.high),
+        area=checked.area,
         units=raw.units,
         normals=None,
         regions=None if raw.region_names is None else len(raw.region_names),
@@ -401,6 +432,5 @@ def cloud_report(count: int, low: np.ndarray, high: np.ndarray, units: str | Non
     }
 
 
-def _bbox(points: np.ndarray) -> dict:
-    low, high = bounds(points)
+def _bbox(low: np.ndarray, high: np.ndarray) -> dict:
     return {"min": low.tolist(), "max": high.tolist(), "diagonal": float(np.linalg.norm(high - low))}
