@@ -66,9 +66,10 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
     its final manifest, to be written last (:func:`services.jobs.endings.finish`, which holds it while the
     store is down).
 
-    The numbers (the summary with its verdict, ``summary.json``, the per-sample arrays) are uploaded first
-    and make a manifest of their own, ``succeeded`` with ``exports`` "writing" and the names still to come
-    (``exports_pending``), or "none" when the preset asks for no export; ``on_numbers`` is called with
+    The numbers (the summary with its verdict, ``summary.json``) are uploaded first and make a manifest of
+    their own, ``succeeded`` with ``exports`` "writing" and the names still to come (``exports_pending``:
+    whatever the preset's ``export`` section asks for, the per-sample arrays of ``export.samples`` and the
+    files of ``export.formats``), or "none" when it asks for nothing; ``on_numbers`` is called with
     it before the exports are drawn, so the caller can record the job's end at once. The manifest returned
     then has ``exports`` "stored" (:func:`services.jobs.manifests.exports_stored`).
 
@@ -105,7 +106,7 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
     with :func:`services.jobs.manifests.exports_failed`.
     """
     from services.picture.export import export_names
-    from services.pipeline import draw_exports, measure_comparison, measure_here
+    from services.pipeline import draw_exports, measure_comparison, measure_here, sample_names, write_samples
 
     report = progress or (lambda stage, fraction: None)
     job_id, tenant = job["id"], job["tenant"]
@@ -122,8 +123,9 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
                                           max_bytes=max_input_bytes, measure=measure or measure_here,
                                           caches=caches, limits=limits)
         if numbers is None:
+            pending = sorted(sample_names(measured) + export_names(preset, list(measured.results)))
             numbers = _store_numbers(job, store, measured, inputs, Path(tmp, "out"), retry, report, timings,
-                                     export_names(preset, list(measured.results)), started, clock)
+                                     pending, started, clock)
             if on_numbers is not None:
                 on_numbers(numbers)
         if not numbers.get("exports_pending"):
@@ -133,15 +135,17 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
         drawn = copy.deepcopy(numbers["summary"])  # the exports record themselves in it; the stored one stays
         clock = time.perf_counter()
         with Uploads(store, out_dir, key, retry) as uploads:
+            samples = write_samples(measured, out_dir, uploads.add)  # uploaded while the pictures are drawn
             drawn_artifacts = draw_exports(measured, drawn, out_dir, report, on_artifact=uploads.add,
                                            labels=job["spec"].get("labels"))
-            summary = summary_with_exports(numbers["summary"], drawn, drawn_artifacts)
+            summary = summary_with_exports(numbers["summary"], drawn, samples + drawn_artifacts)
             (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
             uploads.add(out_dir / "summary.json")
             clock_upload = time.perf_counter()
             exported = uploads.finish(lambda fraction: report("uploading", fraction))
     done = time.perf_counter()
-    spent = {"exporting": measured.timings["exporting"], "exports_uploading": done - clock_upload,
+    # writing what the export section asks for (the per-sample arrays, then the pictures), uploads overlapping
+    spent = {"exporting": clock_upload - clock, "exports_uploading": done - clock_upload,
              "exports_total": done - clock}
     warnings = [w for w in drawn.get("warnings", []) if w not in numbers["summary"].get("warnings", [])]
     return exports_stored(dict(numbers, summary=summary), exported, drawn.get("picture"), warnings, spent)
@@ -150,19 +154,16 @@ def run_job(job: dict, store: Storage, progress: Progress | None = None, *, atte
 def _store_numbers(job: dict, store: Storage, measured, inputs: Inputs, out_dir: Path, retry: Retrying,
                    report: Progress, timings: dict[str, float], pending: list[str], started: str,
                    clock: float) -> dict:
-    """Upload the summary and the per-sample arrays of ``measured``; the numbers' manifest."""
-    from services.pipeline import write_samples
-
+    """Upload the summary of ``measured``; the numbers' manifest."""
     summary = measured.summary
     out_dir.mkdir()
     key = lambda name: artifact_key(job["tenant"], job["id"], name)  # noqa: E731
     with Uploads(store, out_dir, key, retry) as uploads:
-        samples = write_samples(measured, out_dir, uploads.add)
         for side, stored in inputs.keys.items():  # name the stored object, not the worker's temporary copy
             summary["inputs"][side]["path"] = f"{store.url}/{stored}"
         summary["timings"] = {k: round(v, 6) for k, v in
                               dict(measured.timings, total=time.perf_counter() - measured.started).items()}
-        summary["artifacts"] = samples + [{"name": "summary.json", "content_type": "application/json"}]
+        summary["artifacts"] = [{"name": "summary.json", "content_type": "application/json"}]
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
         clock_upload = time.perf_counter()
         artifacts = uploads.finish(lambda fraction: report("uploading", fraction))

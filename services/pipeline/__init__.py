@@ -17,7 +17,14 @@ from services.pipeline.comparison import _status as _status
 from services.pipeline.inputs import prepare, tessellation
 from services.pipeline.kernels import _warm_up as _warm_up
 from services.pipeline.kernels import kernels_compiled, warm_up_kernels
-from services.pipeline.run import Measured, draw_exports, measure_comparison, run_comparison, write_samples
+from services.pipeline.run import (
+    Measured,
+    draw_exports,
+    measure_comparison,
+    run_comparison,
+    sample_names,
+    write_samples,
+)
 from services.pipeline.summary import POSE_SIGMA, deflection, region_areas
 from services.pipeline.summary import _versions as _versions
 
@@ -36,6 +43,7 @@ __all__ = [
     "prepare",
     "region_areas",
     "run_comparison",
+    "sample_names",
     "tessellation",
     "warm_up_kernels",
     "write_samples",

@@ -155,6 +155,14 @@ def measure_comparison(reference: str | Path, actual: str | Path, preset: Preset
     return Measured(comparison, preset, results, summary, timings, started)
 
 
+def sample_names(measured: Measured) -> list[str]:
+    """The files :func:`write_samples` writes for ``measured``, in its order: one per direction, none when
+    ``export.samples`` is off."""
+    if not measured.preset.export.samples:
+        return []
+    return [_samples_name(result) for result in measured.results.values()]
+
+
 def write_samples(measured: Measured, out_dir: Path, on_artifact: Callable[[Path], None] | None = None) -> list[dict]:
     """``samples_<direction>.npz`` per direction unless ``export.samples`` is off; [{name, size, content_type}]."""
     done = on_artifact or (lambda path: None)
@@ -191,8 +199,12 @@ def draw_exports(measured: Measured, summary: dict, out_dir: Path, progress: Pro
     return artifacts
 
 
+def _samples_name(r: DirectionResult) -> str:
+    return f"samples_{r.name}.npz"
+
+
 def _write_samples(out_dir: Path, r: DirectionResult) -> dict:
-    path = out_dir / f"samples_{r.name}.npz"
+    path = out_dir / _samples_name(r)
     np.savez(
         path,
         points=r.samples.points,

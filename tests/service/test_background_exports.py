@@ -1,6 +1,6 @@
 """A job's exports written after it is reported succeeded, on the real stack (Redis, SeaweedFS, workers).
 
-The numbers (summary, verdict, per-sample arrays) are stored and the job is ``succeeded`` with
+The numbers (summary, verdict, bounds) are stored and the job is ``succeeded`` with
 ``exports: "writing"``; the same task then draws and uploads the exports and rewrites the manifest with
 ``exports: "stored"`` (or ``"failed"``, the job still succeeded). These tests run their own API and
 workers on a queue of their own (like test_faults.py).
@@ -21,8 +21,8 @@ QUEUE = "abstand-exports"
 FORMATS = ["obj", "glb", "ply", "png", "histogram"]
 EXPORTS = {"sampling": {"count": 200_000}, "export": {"formats": FORMATS}}
 EXPORT_NAMES = {"legend.png", "legend_captions.png", "scene.obj", "scene.mtl", "actual.ply", "scene.glb",
-                "preview.png", "histogram.png", "histogram.svg"}
-NUMBERS = ["samples_actual_to_reference.npz", "summary.json"]
+                "preview.png", "histogram.png", "histogram.svg", "samples_actual_to_reference.npz"}
+NUMBERS = ["summary.json"]
 
 
 @pytest.fixture(scope="module")

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import base64
+import io
 import json
 import time
 import zlib
 
 import httpx
+import numpy as np
 import pytest
 from service_stack import BUCKET, S3_KEY, S3_SECRET
 
@@ -167,10 +169,11 @@ def test_a_job_stores_its_numbers_before_it_draws_the_exports_and_lists_every_ar
             seen_while_exporting.extend(_artifacts(store, job))
 
     manifest = jobs.run_job(job, store, progress, on_numbers=numbers.append)
-    assert seen_while_exporting == ["samples_actual_to_reference.npz", "summary.json"]
+    assert seen_while_exporting == ["summary.json"]  # the per-sample arrays are an export: written after
     [first] = numbers
     assert first["state"] == "succeeded" and first["exports"] == "writing"
-    assert first["exports_pending"] == ["histogram.png", "histogram.svg", "legend.png", "preview.png"]
+    assert first["exports_pending"] == ["histogram.png", "histogram.svg", "legend.png", "preview.png",
+                                        "samples_actual_to_reference.npz"]
     assert [a["name"] for a in first["artifacts"]] == seen_while_exporting
     assert manifest["exports"] == "stored" and manifest["exports_pending"] == []
     assert manifest["finished_at"] == first["finished_at"]
@@ -180,7 +183,7 @@ def test_a_job_stores_its_numbers_before_it_draws_the_exports_and_lists_every_ar
     assert manifest["picture"]["legend"] == "legend.png" and "picture" not in first["summary"]
     listed = [a["name"] for a in manifest["summary"]["artifacts"]]  # in the CLI's order: samples, exports, itself
     assert listed[0] == "samples_actual_to_reference.npz" and listed[-1] == "summary.json"
-    assert sorted(listed[1:-1]) == first["exports_pending"]
+    assert sorted(listed[1:-1]) == first["exports_pending"][:-1]
     assert json.loads(store.get_bytes(jobs.artifact_key("tenant-a", job["id"], "summary.json"))) == manifest["summary"]
     names = [a["name"] for a in manifest["artifacts"]]
     assert names == sorted(names) == _artifacts(store, job)
@@ -191,17 +194,34 @@ def test_a_job_stores_its_numbers_before_it_draws_the_exports_and_lists_every_ar
 
 
 def test_a_job_without_exports_is_reported_with_exports_none(store, meshes_dir):
-    job = _job(store, meshes_dir, {"export": {"formats": []}})
+    job = _job(store, meshes_dir, {"export": {"formats": [], "samples": False}})
     numbers = []
     manifest = jobs.run_job(job, store, on_numbers=numbers.append)
     assert numbers == [manifest] and manifest["exports"] == "none" and manifest["exports_pending"] == []
+    assert _artifacts(store, job) == ["summary.json"]
+
+
+def test_the_per_sample_arrays_alone_are_exports_written_after_the_numbers(store, meshes_dir):
+    job = _job(store, meshes_dir, {"export": {"formats": []}})
+    numbers = []
+    manifest = jobs.run_job(job, store, on_numbers=numbers.append)
+    [first] = numbers
+    assert first["exports"] == "writing" and first["exports_pending"] == ["samples_actual_to_reference.npz"]
+    assert [a["name"] for a in first["artifacts"]] == ["summary.json"]
+    assert manifest["exports"] == "stored" and _artifacts(store, job) == [
+        "samples_actual_to_reference.npz", "summary.json"]
+    assert [a["name"] for a in manifest["summary"]["artifacts"]] == ["samples_actual_to_reference.npz",
+                                                                     "summary.json"]
+    key = jobs.artifact_key("tenant-a", job["id"], "samples_actual_to_reference.npz")
+    arrays = np.load(io.BytesIO(store.get_bytes(key)))
+    assert len(arrays["distance"]) == manifest["summary"]["directions"]["actual_to_reference"]["total"] == 20000
 
 
 def test_a_job_that_fails_after_some_uploads_leaves_no_artifacts(store, meshes_dir):
     job = _job(store, meshes_dir, {"export": {"formats": ["png"]}})
 
     def progress(stage, fraction):
-        if stage == "uploading":  # the per-sample arrays were uploaded while the summary was made
+        if stage == "uploading":  # the numbers' upload: summary.json
             raise RuntimeError("cancelled while uploading")
 
     with pytest.raises(RuntimeError):
@@ -220,7 +240,7 @@ def test_exports_that_fail_leave_the_numbers_stored_and_none_of_the_exports(stor
     numbers = []
     with pytest.raises(RuntimeError):
         jobs.run_job(job, store, progress, on_numbers=numbers.append)
-    assert numbers and _artifacts(store, job) == ["samples_actual_to_reference.npz", "summary.json"]
+    assert numbers and _artifacts(store, job) == ["summary.json"]
     failed = jobs.exports_failed(numbers[0], "internal-error", "stopped")
     assert failed["state"] == "succeeded" and failed["exports"] == "failed" and failed["artifacts"] == numbers[0][
         "artifacts"]

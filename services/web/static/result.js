@@ -48,13 +48,16 @@ export function renderJob(view, jobId) {
 }
 
 function showStages(list, job) {
-  const current = job.progress ? job.progress.stage : null;
-  const at = job.state === "succeeded" ? STAGES.length : STAGES.indexOf(current);
+  // a succeeded job still writing its exports (the per-sample arrays, the pictures) is still at work
+  const writing = job.state === "succeeded" && job.exports === "writing";
+  const current = writing ? "exporting" : job.progress ? job.progress.stage : null;
+  const at = job.state === "succeeded" && !writing ? STAGES.length : STAGES.indexOf(current);
   const names = current && !STAGES.includes(current) ? [...STAGES, current] : STAGES;
+  const working = writing || !TERMINAL.has(job.state);
   list.replaceChildren(...names.map((name, i) => {
-    const status = i < at ? "done" : i === at && !TERMINAL.has(job.state) ? "running" : job.state === "queued"
+    const status = i < at ? "done" : i === at && working ? "running" : job.state === "queued"
       ? "waiting" : i === at ? job.state : "waiting";
-    const fraction = i === at && job.progress ? ` ${Math.round(100 * job.progress.fraction)} %` : "";
+    const fraction = i === at && job.progress && !writing ? ` ${Math.round(100 * job.progress.fraction)} %` : "";
     return h(`li.${status}`, { "data-stage": name, text: `${name}: ${status}${fraction}` });
   }));
 }
