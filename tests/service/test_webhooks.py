@@ -362,8 +362,10 @@ def test_a_job_ending_while_storage_is_down_is_recorded_and_its_webhook_sent_onc
     wait_running(live, job_id, "distances")
     proxy.break_()
     try:  # down for longer than the job's retries: it ends (failed: its uploads failed) with nowhere to write
-        wait_for(lambda: live.hget(f"abstand:job:{job_id}", "state") == "failed", 90, "the job to end", 0.05)
-        assert live.sismember("abstand:held", job_id) and live.ttl(f"abstand:job:{job_id}") == -1
+        # the worker marks the job failed, then holds its outcome: two writes, so wait for both
+        wait_for(lambda: live.hget(f"abstand:job:{job_id}", "state") == "failed"
+                 and live.sismember("abstand:held", job_id), 90, "the job to end, held", 0.05)
+        assert live.ttl(f"abstand:job:{job_id}") == -1
         held = queue_client.get(f"/v1/jobs/{job_id}").json()
         assert held["state"] == "failed" and held["error"]["type"] == "storage-unavailable"
         time.sleep(3)  # several watchdog sweeps while the store is still down
